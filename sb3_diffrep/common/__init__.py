@@ -1,0 +1,24 @@
+"""Reusable Diff-SR pieces: noise schedules, score heads, losses, RFF heads and the UCB bonus (torch only)."""
+
+from sb3_diffrep.common.bonus import EllipticalBonus
+from sb3_diffrep.common.losses import denoising_score_matching_loss, orthonormality_regularizer, score_from_prediction
+from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES, NoiseSchedule, make_alpha_bar
+from sb3_diffrep.common.rff import RandomFourierFeatures, RFFHead
+from sb3_diffrep.common.score_heads import BilinearScoreHead, EnergyScoreHead, NoiseEmbedding, ScoreHead, make_score_head
+
+__all__ = [
+    "NOISE_SCHEDULES",
+    "BilinearScoreHead",
+    "EllipticalBonus",
+    "EnergyScoreHead",
+    "NoiseEmbedding",
+    "NoiseSchedule",
+    "RFFHead",
+    "RandomFourierFeatures",
+    "ScoreHead",
+    "denoising_score_matching_loss",
+    "make_alpha_bar",
+    "make_score_head",
+    "orthonormality_regularizer",
+    "score_from_prediction",
+]

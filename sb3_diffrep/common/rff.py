@@ -1,0 +1,99 @@
+"""
+Random-Fourier-feature (RFF) heads on ψ(s, a): the spectral features φ and the linear Q (or reward) head.
+
+From the EBM view of the transition, ``P(s′|s,a) ∝ exp(ψ(s,a)ᵀ ν(s′))``, Bochner's theorem gives the spectral
+factorisation ``P = ⟨φ_ω(s,a), μ_ω(s′)⟩`` with ``φ_ω ∝ [cos ωᵀψ, sin ωᵀψ]`` (paper Sec. 3.1). Every ``Q^π`` is
+then linear in ``φ``. As in both reference codes, the frequencies ``Ω`` are a *learnable* linear layer, and a
+hidden layer ``ELU(W · RFF(ψ))`` absorbs the intractable normalisation ``exp(‖ψ‖²/2)/Z(s,a)``:
+
+    φ(s,a) = ELU(W · RFF(ψ(s,a))),    Q(s,a) = wᵀ φ(s,a) + c.
+"""
+
+from __future__ import annotations
+
+import torch as th
+from torch import nn
+
+RFF_KINDS = ("sin", "sincos")
+
+
+class RandomFourierFeatures(nn.Module):
+    """
+    Learnable frequency layer: ``sin(Ωx + b)`` (2024 code) or ``[sin(Ωx + b), cos(Ωx + b)]`` (2025 code).
+
+    :param input_dim: Dimension of the input (``feature_dim`` of ψ)
+    :param n_frequencies: Number of frequencies (rows of ``Ω``)
+    :param kind: ``"sin"`` or ``"sincos"``
+    """
+
+    def __init__(self, input_dim: int, n_frequencies: int, kind: str = "sin") -> None:
+        super().__init__()
+        if kind not in RFF_KINDS:
+            raise ValueError(f"Unknown rff_kind {kind!r}: expected one of {list(RFF_KINDS)}")
+        self.kind = kind
+        self.frequencies = nn.Linear(input_dim, n_frequencies)
+        self.output_dim = n_frequencies * (2 if kind == "sincos" else 1)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        projection = self.frequencies(x)
+        if self.kind == "sincos":
+            return th.cat([th.sin(projection), th.cos(projection)], dim=-1)
+        return th.sin(projection)
+
+
+class RFFHead(nn.Module):
+    """
+    ``[LayerNorm] → RFF → (Linear → [LayerNorm] → ELU) × len(net_arch) → Linear(1)``.
+
+    Used for the Q heads of the critic (one per ``n_critics``) and for the optional reward head.
+
+    :param input_dim: Dimension of ψ
+    :param n_frequencies: Number of RFF frequencies
+    :param net_arch: Widths of the hidden layers between the RFF layer and the linear output (at least one)
+    :param kind: ``"sin"`` or ``"sincos"``
+    :param layer_norm: Whether to normalise ψ before the RFF layer and each hidden pre-activation
+    :param activation_fn: Activation of the hidden layers (ELU in both reference codes)
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        n_frequencies: int,
+        net_arch: list[int],
+        kind: str = "sin",
+        layer_norm: bool = False,
+        activation_fn: type[nn.Module] = nn.ELU,
+    ) -> None:
+        super().__init__()
+        if len(net_arch) == 0:
+            raise ValueError("critic_net_arch must have at least one hidden layer (φ = ELU(W · RFF(ψ)))")
+        self.input_norm: nn.Module = nn.LayerNorm(input_dim) if layer_norm else nn.Identity()
+        self.rff = RandomFourierFeatures(input_dim, n_frequencies, kind)
+        layers: list[nn.Module] = []
+        last_dim = self.rff.output_dim
+        for i, width in enumerate(net_arch):
+            layers.append(nn.Linear(last_dim, width))
+            if layer_norm:
+                layers.append(nn.LayerNorm(width))
+            if i < len(net_arch) - 1:
+                layers.append(activation_fn())
+            last_dim = width
+        # The last hidden layer is kept apart from its activation so that the (pre-activation) features can be
+        # regularised; see ``features``.
+        self.hidden = nn.Sequential(*layers)
+        self.activation = activation_fn()
+        self.output = nn.Linear(last_dim, 1)
+        self.features_dim = last_dim
+
+    def features(self, psi: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param psi: ψ(s, a), shape ``(B, d)``
+        :return: ``(φ, x)``: the spectral features ``φ = ELU(x)`` and their pre-activation ``x``,
+            both of shape ``(B, features_dim)``
+        """
+        pre_activation = self.hidden(self.rff(self.input_norm(psi)))
+        return self.activation(pre_activation), pre_activation
+
+    def forward(self, psi: th.Tensor) -> th.Tensor:
+        phi, _ = self.features(psi)
+        return self.output(phi)

@@ -1,0 +1,404 @@
+"""Policy of DiffRepSAC: SAC's actor, the Diff-SR representation (ψ, ζ/ν, reward head) and the RFF critic."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.preprocessing import get_action_dim, preprocess_obs
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.sac.policies import SACPolicy
+from torch import nn
+
+from sb3_diffrep.common.rff import RFF_KINDS, RFFHead
+from sb3_diffrep.common.score_heads import NOISE_EMBEDDINGS, SCORE_MODELS, ScoreHead, make_score_head
+
+PSI_TARGET_MODES = ("online", "ema_next", "ema")
+
+
+def _check_positive_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name} must be an int > 0, got {value!r}")
+    return value
+
+
+def _check_arch(name: str, value: Any, allow_empty: bool = True) -> list[int]:
+    if not isinstance(value, list | tuple) or not all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in value):
+        raise ValueError(f"{name} must be a list of positive ints (layer widths), got {value!r}")
+    if not allow_empty and len(value) == 0:
+        raise ValueError(f"{name} must have at least one layer, got {value!r}")
+    return list(value)
+
+
+def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"Unknown {name} {value!r}: expected one of {list(choices)}")
+    return value
+
+
+class PsiNetwork(BaseModel):
+    """
+    The representation ψ(s, a) ∈ R^d: ``MLP(features_extractor(s) ⊕ a)``. ψ never sees the noise level.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param feature_dim: ``d``
+    :param net_arch: Hidden layer widths
+    :param activation_fn: Activation function
+    :param layer_norm: Whether to add LayerNorm after each hidden linear layer
+    :param features_extractor: Observation features extractor (owned by this network)
+    :param features_dim: Output dimension of the features extractor
+    :param normalize_images: Whether to divide image observations by 255
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        feature_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+        layer_norm: bool,
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        self.feature_dim = feature_dim
+        layers = create_mlp(
+            features_dim + get_action_dim(action_space),
+            feature_dim,
+            net_arch,
+            activation_fn,
+            post_linear_modules=[nn.LayerNorm] if layer_norm else None,
+        )
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        features = self.extract_features(obs, self.features_extractor)
+        return self.net(th.cat([features, actions], dim=1))
+
+
+class DiffRepRepresentation(nn.Module):
+    """
+    Everything trained by the representation objective: ψ, the score head (ζ or ν) and the optional reward head.
+    It has its own optimizer, ``representation.optimizer``.
+
+    :param psi: The ψ network
+    :param score_head: The factorised score head
+    :param reward_head: Optional RFF head predicting the reward from ψ(s, a)
+    """
+
+    optimizer: th.optim.Optimizer
+
+    def __init__(self, psi: PsiNetwork, score_head: ScoreHead, reward_head: RFFHead | None = None) -> None:
+        super().__init__()
+        self.psi = psi
+        self.score_head = score_head
+        self.reward_head = reward_head
+
+    def diffusion_target(self, next_obs: PyTorchObs) -> th.Tensor:
+        """
+        The quantity whose conditional distribution is diffused: the preprocessed, flattened next observation s′.
+
+        :param next_obs: Next observations
+        :return: Tensor of shape ``(B, |S|)``
+        """
+        processed = preprocess_obs(next_obs, self.psi.observation_space, normalize_images=self.psi.normalize_images)
+        assert isinstance(processed, th.Tensor)
+        return processed.flatten(start_dim=1).float()
+
+
+class DiffRepCritic(BaseModel):
+    """
+    Critic with ``n_critics`` RFF heads on one shared ψ: ``Q_k(s,a) = w_kᵀ ELU(W_k · RFF_k(ψ(s,a))) + b_k``.
+
+    ψ is *not* a submodule of the critic: it belongs to the policy's representation (or is its Polyak copy), so
+    that ``critic.parameters()`` (and so ``critic.optimizer`` and the Polyak update to ``critic_target``) cover the
+    heads only.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param psi: The ψ network the heads read (held by reference)
+    :param n_critics: Number of Q heads
+    :param rff_dim: Number of RFF frequencies per head
+    :param net_arch: Hidden widths after the RFF layer
+    :param rff_kind: ``"sin"`` or ``"sincos"``
+    :param layer_norm: Whether the heads use LayerNorm
+    """
+
+    psi: PsiNetwork
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        psi: PsiNetwork,
+        n_critics: int,
+        rff_dim: int,
+        net_arch: list[int],
+        rff_kind: str = "sin",
+        layer_norm: bool = False,
+    ) -> None:
+        super().__init__(observation_space, action_space, features_extractor=None)
+        object.__setattr__(self, "psi", psi)  # a reference, deliberately not registered as a submodule
+        self.n_critics = n_critics
+        self.q_networks = nn.ModuleList(
+            [RFFHead(psi.feature_dim, rff_dim, net_arch, kind=rff_kind, layer_norm=layer_norm) for _ in range(n_critics)]
+        )
+
+    def q_values(self, psi_features: th.Tensor) -> tuple[th.Tensor, ...]:
+        """
+        :param psi_features: ψ(s, a), shape ``(B, d)``
+        :return: ``n_critics`` tensors of shape ``(B, 1)``
+        """
+        return tuple(q_net(psi_features) for q_net in self.q_networks)
+
+    def forward(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        return self.q_values(self.psi(obs, actions))
+
+
+class DiffRepSACPolicy(SACPolicy):
+    """
+    Policy class for DiffRepSAC: SB3's SAC actor, the Diff-SR representation and the RFF critic.
+
+    :param observation_space: Observation space (a ``Box``)
+    :param action_space: Action space (a ``Box``)
+    :param lr_schedule: Learning rate schedule of actor and critic
+    :param net_arch: Actor hidden widths; a dict ``dict(pi=[...], qf=[...])`` also sets ``critic_net_arch`` from ``qf``
+    :param activation_fn: Activation function of the actor
+    :param use_sde: Whether to use State Dependent Exploration
+    :param log_std_init: Initial value for the log standard deviation
+    :param use_expln: Use ``expln()`` instead of ``exp()`` for gSDE
+    :param clip_mean: Clip the mean output when using gSDE
+    :param features_extractor_class: Observation features extractor (the actor and ψ each get their own)
+    :param features_extractor_kwargs: Keyword arguments of the features extractor
+    :param normalize_images: Whether to divide image observations by 255
+    :param optimizer_class: Optimizer of actor, critic and representation
+    :param optimizer_kwargs: Keyword arguments of the optimizers (excluding the learning rate)
+    :param n_critics: Number of Q heads sharing ψ
+    :param share_features_extractor: Must be False: ψ owns its features extractor, trained by the
+        representation loss
+    :param feature_dim: Dimension ``d`` of ψ(s, a)
+    :param psi_net_arch: Hidden widths of ψ
+    :param score_net_arch: Hidden widths of ζ (bilinear head) or ν (energy head)
+    :param critic_net_arch: Hidden widths of each Q head after the RFF layer (at least one: φ = ELU(W · RFF(ψ)))
+    :param rff_dim: Number of RFF frequencies of each Q head (and of the reward head)
+    :param rff_kind: ``"sin"`` (2024 code) or ``"sincos"`` (2025 code)
+    :param layer_norm: LayerNorm in ψ, the score head and on the critic input and hidden layers (2025 code)
+    :param representation_activation_fn: Activation of ψ and the score head
+    :param score_model: ``"bilinear"`` (ζ ∈ R^{d×|S|}) or ``"energy"`` (ζ = ∇ν by autograd)
+    :param noise_embedding: How the noise level enters ζ: ``"alpha_bar"`` (raw ᾱ) or ``"sinusoidal"``
+    :param noise_embedding_dim: Dimension of the sinusoidal noise embedding
+    :param reward_head: Whether to build the reward-prediction head on ψ (set by ``DiffRepSAC`` from ``reward_coef``)
+    :param psi_target_mode: Which ψ the critic heads read (set by ``DiffRepSAC``): ``"online"`` (ψ everywhere),
+        ``"ema_next"`` (a Polyak copy ψ̄ for the next-state features of the Bellman target), ``"ema"``
+        (ψ̄ for all critic and actor features)
+    :param critic_trains_psi: Whether the critic loss also trains ψ (set by ``DiffRepSAC``)
+    """
+
+    critic: DiffRepCritic  # type: ignore[assignment]
+    critic_target: DiffRepCritic  # type: ignore[assignment]
+    representation: DiffRepRepresentation
+    psi_target: PsiNetwork | None
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        use_sde: bool = False,
+        log_std_init: float = -3,
+        use_expln: bool = False,
+        clip_mean: float = 2.0,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        feature_dim: int = 256,
+        psi_net_arch: list[int] | None = None,
+        score_net_arch: list[int] | None = None,
+        critic_net_arch: list[int] | None = None,
+        rff_dim: int | None = None,
+        rff_kind: str = "sin",
+        layer_norm: bool = False,
+        representation_activation_fn: type[nn.Module] = nn.ELU,
+        score_model: str = "bilinear",
+        noise_embedding: str = "alpha_bar",
+        noise_embedding_dim: int = 32,
+        reward_head: bool = False,
+        psi_target_mode: str = "online",
+        critic_trains_psi: bool = False,
+    ):
+        if not isinstance(observation_space, spaces.Box):
+            raise ValueError(
+                f"DiffRepSACPolicy supports Box observation spaces (the diffusion target is the next observation), "
+                f"got {observation_space}"
+            )
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"DiffRepSAC supports Box (continuous) action spaces only, got {action_space}")
+        if share_features_extractor:
+            raise ValueError(
+                "share_features_extractor=True is not supported by DiffRepSACPolicy: ψ owns its features extractor, "
+                "which the representation loss trains"
+            )
+        if critic_net_arch is None and isinstance(net_arch, dict) and "qf" in net_arch:
+            critic_net_arch = list(net_arch["qf"])
+        self.feature_dim = _check_positive_int("policy_kwargs['feature_dim']", feature_dim)
+        self.psi_net_arch = _check_arch("policy_kwargs['psi_net_arch']", [256] if psi_net_arch is None else psi_net_arch)
+        self.score_net_arch = _check_arch("policy_kwargs['score_net_arch']", [512] if score_net_arch is None else score_net_arch)
+        self.critic_net_arch = _check_arch(
+            "policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, allow_empty=False
+        )
+        self.rff_dim = _check_positive_int("policy_kwargs['rff_dim']", feature_dim if rff_dim is None else rff_dim)
+        _check_positive_int("policy_kwargs['n_critics']", n_critics)
+        self.rff_kind = _check_choice("policy_kwargs['rff_kind']", rff_kind, RFF_KINDS)
+        self.layer_norm = bool(layer_norm)
+        self.representation_activation_fn = representation_activation_fn
+        self.score_model = _check_choice("policy_kwargs['score_model']", score_model, SCORE_MODELS)
+        self.noise_embedding = _check_choice("policy_kwargs['noise_embedding']", noise_embedding, NOISE_EMBEDDINGS)
+        self.noise_embedding_dim = _check_positive_int("policy_kwargs['noise_embedding_dim']", noise_embedding_dim)
+        self.reward_head = bool(reward_head)
+        self.psi_target_mode = _check_choice("psi_target_mode", psi_target_mode, PSI_TARGET_MODES)
+        if critic_trains_psi and psi_target_mode == "ema":
+            raise ValueError(
+                "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the Polyak copy ψ̄, "
+                "which no loss trains); use 'online' or 'ema_next'"
+            )
+        self.critic_trains_psi = bool(critic_trains_psi)
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            use_sde=use_sde,
+            log_std_init=log_std_init,
+            use_expln=use_expln,
+            clip_mean=clip_mean,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            n_critics=n_critics,
+            share_features_extractor=False,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.actor = self.make_actor()
+        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+
+        self.representation = self.make_representation()
+        self.representation.optimizer = self.optimizer_class(
+            self.representation.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs  # type: ignore[call-arg]
+        )
+        if self.psi_target_mode == "online":
+            self.psi_target = None
+            critic_psi = target_psi = self.representation.psi
+        else:
+            self.psi_target = self.make_psi()
+            self.psi_target.load_state_dict(self.representation.psi.state_dict())
+            self.psi_target.requires_grad_(False)
+            self.psi_target.set_training_mode(False)
+            target_psi = self.psi_target
+            critic_psi = self.psi_target if self.psi_target_mode == "ema" else self.representation.psi
+
+        self.critic = self.make_critic(psi=critic_psi)
+        self.critic_target = self.make_critic(psi=target_psi)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.set_training_mode(False)
+        param_groups: list[dict[str, Any]] = [{"params": list(self.critic.parameters())}]
+        if self.critic_trains_psi:
+            param_groups.append({"params": list(self.representation.psi.parameters())})
+        self.critic.optimizer = self.optimizer_class(param_groups, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+
+    def make_psi(self) -> PsiNetwork:
+        """:return: A new ψ network with its own features extractor"""
+        features_extractor = self.make_features_extractor()
+        return PsiNetwork(
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            feature_dim=self.feature_dim,
+            net_arch=self.psi_net_arch,
+            activation_fn=self.representation_activation_fn,
+            layer_norm=self.layer_norm,
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            normalize_images=self.normalize_images,
+        ).to(self.device)
+
+    def make_representation(self) -> DiffRepRepresentation:
+        """:return: ψ, the score head and (optionally) the reward head"""
+        psi = self.make_psi()
+        state_dim = int(spaces.flatdim(self.observation_space))
+        score_head = make_score_head(
+            self.score_model,
+            state_dim=state_dim,
+            feature_dim=self.feature_dim,
+            net_arch=self.score_net_arch,
+            activation_fn=self.representation_activation_fn,
+            noise_embedding=self.noise_embedding,
+            noise_embedding_dim=self.noise_embedding_dim,
+            layer_norm=self.layer_norm,
+        )
+        reward_head = None
+        if self.reward_head:
+            reward_head = RFFHead(self.feature_dim, self.rff_dim, self.critic_net_arch, kind=self.rff_kind, layer_norm=self.layer_norm)
+        return DiffRepRepresentation(psi, score_head, reward_head).to(self.device)
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None, psi: PsiNetwork | None = None) -> DiffRepCritic:  # type: ignore[override]
+        """
+        :param features_extractor: Unused (ψ carries the features extractor); kept for SB3's signature
+        :param psi: The ψ network the heads read; defaults to the online ψ
+        :return: A critic with ``n_critics`` RFF heads
+        """
+        return DiffRepCritic(
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            psi=self.representation.psi if psi is None else psi,
+            n_critics=self.critic_kwargs["n_critics"],
+            rff_dim=self.rff_dim,
+            net_arch=self.critic_net_arch,
+            rff_kind=self.rff_kind,
+            layer_norm=self.layer_norm,
+        ).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                share_features_extractor=False,
+                normalize_images=self.normalize_images,
+                feature_dim=self.feature_dim,
+                psi_net_arch=self.psi_net_arch,
+                score_net_arch=self.score_net_arch,
+                critic_net_arch=self.critic_net_arch,
+                rff_dim=self.rff_dim,
+                rff_kind=self.rff_kind,
+                layer_norm=self.layer_norm,
+                representation_activation_fn=self.representation_activation_fn,
+                score_model=self.score_model,
+                noise_embedding=self.noise_embedding,
+                noise_embedding_dim=self.noise_embedding_dim,
+                reward_head=self.reward_head,
+                psi_target_mode=self.psi_target_mode,
+                critic_trains_psi=self.critic_trains_psi,
+            )
+        )
+        return data
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        self.representation.train(mode)
+
+
+MlpPolicy = DiffRepSACPolicy
