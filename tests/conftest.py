@@ -1,6 +1,11 @@
 from typing import Any
 
 import pytest
+import torch as th
+
+# Tiny networks gain nothing from intra-op threads, and two processes spinning OpenMP threads on the 2-core CI
+# machine slow each other down by an order of magnitude (LayerNorm especially).
+th.set_num_threads(1)
 
 #: Tiny networks so that a few hundred steps take seconds on 2 CPU cores.
 TINY_POLICY_KWARGS: dict[str, Any] = dict(

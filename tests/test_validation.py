@@ -1,0 +1,92 @@
+"""Invalid settings fail at construction with an error naming the parameter."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from sb3_diffrep import DiffRepSAC
+from tests.conftest import tiny_kwargs
+
+
+class _DictObsEnv(gym.Env):
+    observation_space = spaces.Dict({"a": spaces.Box(-1, 1, (2,))})
+    action_space = spaces.Box(-1, 1, (1,))
+
+    def reset(self, *, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+class _DiscreteObsEnv(_DictObsEnv):
+    observation_space = spaces.Discrete(4)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(feature_updates=-1), "feature_updates"),
+        (dict(feature_updates=1.5), "feature_updates"),
+        (dict(representation_lr=0.0), "representation_lr"),
+        (dict(representation_lr=float("nan")), "representation_lr"),
+        (dict(noise_schedule="exponential"), "noise_schedule"),
+        (dict(n_noise_levels=0), "n_noise_levels"),
+        (dict(noise_schedule="beta_cdf", n_noise_levels=2), "n_noise_levels"),
+        (dict(noise_scale=0.0), "noise_scale"),
+        (dict(score_target="x0"), "score_target"),
+        (dict(reward_coef=-0.1), "reward_coef"),
+        (dict(ortho_coef=-1.0), "ortho_coef"),
+        (dict(ortho_coef=float("inf")), "ortho_coef"),
+        (dict(ucb_coef=-1.0), "ucb_coef"),
+        (dict(ucb_coef=0.1, ucb_regularization=0.0), "ucb_regularization"),
+        (dict(ucb_coef=0.1, ucb_momentum=0.0), "ucb_momentum"),
+        (dict(ucb_coef=0.1, ucb_update_interval=0), "ucb_update_interval"),
+        (dict(psi_target_mode="target"), "psi_target_mode"),
+        (dict(psi_tau=1.5), "psi_tau"),
+        (dict(critic_trains_psi="yes"), "critic_trains_psi"),
+        (dict(critic_trains_psi=True, psi_target_mode="ema"), "critic_trains_psi"),
+        (dict(exploration_epsilon=1.1), "exploration_epsilon"),
+        (dict(variant="neurips2023"), "variant"),
+        (dict(policy_kwargs=dict(feature_dim=0)), "feature_dim"),
+        (dict(policy_kwargs=dict(feature_dim=-3)), "feature_dim"),
+        (dict(policy_kwargs=dict(psi_net_arch=[0])), "psi_net_arch"),
+        (dict(policy_kwargs=dict(score_net_arch="big")), "score_net_arch"),
+        (dict(policy_kwargs=dict(critic_net_arch=[])), "critic_net_arch"),
+        (dict(policy_kwargs=dict(rff_dim=0)), "rff_dim"),
+        (dict(policy_kwargs=dict(rff_kind="cos")), "rff_kind"),
+        (dict(policy_kwargs=dict(n_critics=0)), "n_critics"),
+        (dict(policy_kwargs=dict(score_model="mlp")), "score_model"),
+        (dict(policy_kwargs=dict(noise_embedding="fourier")), "noise_embedding"),
+        (dict(policy_kwargs=dict(share_features_extractor=True)), "share_features_extractor"),
+        (dict(policy_kwargs=dict(psi_target_mode="ema")), "psi_target_mode"),
+        (dict(policy_kwargs=dict(reward_head=True)), "reward_head"),
+    ],
+)
+def test_invalid_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(**kwargs))
+
+
+def test_discrete_actions_rejected():
+    with pytest.raises(ValueError, match="Box .*action"):
+        DiffRepSAC("MlpPolicy", "CartPole-v1")
+
+
+@pytest.mark.parametrize("env_class", [_DictObsEnv, _DiscreteObsEnv])
+def test_unsupported_observation_spaces_rejected(env_class):
+    with pytest.raises(ValueError, match="observation"):
+        DiffRepSAC("MlpPolicy", env_class())
+
+
+def test_unknown_policy_alias():
+    with pytest.raises(ValueError, match="CnnPolicy"):
+        DiffRepSAC("CnnPolicy", "Pendulum-v1")
+
+
+def test_valid_edge_values_accepted():
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(feature_updates=0, exploration_epsilon=0.0, psi_tau=1.0))
+    assert model.feature_updates == 0 and model.psi_tau == 1.0
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(feature_updates=np.int64(2)))
+    assert model.feature_updates == 2 and isinstance(model.feature_updates, int)
