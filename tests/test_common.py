@@ -103,7 +103,9 @@ def test_factorised_score_learns_linear_gaussian(score_model, target):
         s, a, _, next_s = _linear_gaussian_batch(128, a_mat, b_mat, std)
         levels = schedule.sample_levels(128)
         noisy, noise, alpha_bar = schedule.perturb(next_s, levels)
-        loss = denoising_score_matching_loss(head(psi_net(th.cat([s, a], 1)), noisy, levels, alpha_bar), noise, alpha_bar, sigma, target)
+        loss = denoising_score_matching_loss(
+            head(psi_net(th.cat([s, a], 1)), noisy, levels, alpha_bar), noise, alpha_bar, sigma, target
+        )
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

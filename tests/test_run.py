@@ -88,7 +88,9 @@ def test_variant_settings_and_overrides():
     assert model.psi_target is not None and model.critic.psi is model.psi_target
     assert model.representation.reward_head is not None
     assert model.policy.layer_norm and model.policy.rff_kind == "sincos" and model.policy.feature_dim == 512
-    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", variant="neurips2024", feature_updates=1, policy_kwargs=dict(feature_dim=32))
+    model = DiffRepSAC(
+        "MlpPolicy", "Pendulum-v1", variant="neurips2024", feature_updates=1, policy_kwargs=dict(feature_dim=32)
+    )
     assert model.feature_updates == 1 and model.policy.feature_dim == 32
     assert model.noise_schedule.name == "beta_cdf" and model.noise_scale == 0.449 and model.exploration_epsilon == 0.01
     assert model.psi_target is None and model.critic.psi is model.representation.psi is model.critic_target.psi

@@ -70,7 +70,7 @@ def test_invalid_settings(kwargs, match):
 
 
 def test_discrete_actions_rejected():
-    with pytest.raises(ValueError, match="Box .*action"):
+    with pytest.raises(ValueError, match=r"Box .*action"):
         DiffRepSAC("MlpPolicy", "CartPole-v1")
 
 

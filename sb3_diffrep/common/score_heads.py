@@ -50,7 +50,9 @@ class NoiseEmbedding(nn.Module):
             half = embedding_dim // 2
             frequencies = th.exp(-math.log(10_000.0) * th.arange(half, dtype=th.float32) / max(half - 1, 1))
             self.register_buffer("frequencies", frequencies, persistent=False)
-            self.mlp = nn.Sequential(nn.Linear(embedding_dim, 2 * embedding_dim), nn.Mish(), nn.Linear(2 * embedding_dim, embedding_dim))
+            self.mlp = nn.Sequential(
+                nn.Linear(embedding_dim, 2 * embedding_dim), nn.Mish(), nn.Linear(2 * embedding_dim, embedding_dim)
+            )
 
     def forward(self, levels: th.Tensor, alpha_bar: th.Tensor) -> th.Tensor:
         """

@@ -21,7 +21,13 @@ from torch.nn import functional as F
 from sb3_diffrep.common.bonus import EllipticalBonus
 from sb3_diffrep.common.losses import SCORE_TARGETS, denoising_score_matching_loss, orthonormality_regularizer
 from sb3_diffrep.common.noise_schedules import NoiseSchedule, make_alpha_bar
-from sb3_diffrep.diffrep_sac.policies import PSI_TARGET_MODES, DiffRepCritic, DiffRepRepresentation, DiffRepSACPolicy, MlpPolicy
+from sb3_diffrep.diffrep_sac.policies import (
+    PSI_TARGET_MODES,
+    DiffRepCritic,
+    DiffRepRepresentation,
+    DiffRepSACPolicy,
+    MlpPolicy,
+)
 from sb3_diffrep.diffrep_sac.variants import resolve_variant
 
 SelfDiffRepSAC = TypeVar("SelfDiffRepSAC", bound="DiffRepSAC")
@@ -260,7 +266,9 @@ class DiffRepSAC(SAC):
             self._setup_model()
 
     @staticmethod
-    def _check_settings(settings: dict[str, Any], ucb_regularization: float, ucb_momentum: float, ucb_update_interval: int) -> None:
+    def _check_settings(
+        settings: dict[str, Any], ucb_regularization: float, ucb_momentum: float, ucb_update_interval: int
+    ) -> None:
         """Validate the resolved Diff-SR settings, naming the offending argument."""
         feature_updates = settings["feature_updates"]
         if isinstance(feature_updates, bool) or not isinstance(feature_updates, int | np.integer) or feature_updates < 0:
@@ -268,27 +276,41 @@ class DiffRepSAC(SAC):
         settings["feature_updates"] = int(feature_updates)
         representation_lr = settings["representation_lr"]
         if not callable(representation_lr):
-            if isinstance(representation_lr, bool) or not isinstance(representation_lr, int | float) or not representation_lr > 0:
+            if (
+                isinstance(representation_lr, bool)
+                or not isinstance(representation_lr, int | float)
+                or not representation_lr > 0
+            ):
                 raise ValueError(f"representation_lr must be a float > 0 or a schedule, got {representation_lr!r}")
             if not math.isfinite(representation_lr):
                 raise ValueError(f"representation_lr must be finite, got {representation_lr!r}")
         make_alpha_bar(settings["noise_schedule"], settings["n_noise_levels"])  # raises on unknown name / bad count
         noise_scale = settings["noise_scale"]
-        if isinstance(noise_scale, bool) or not isinstance(noise_scale, int | float) or not (noise_scale > 0 and math.isfinite(noise_scale)):
+        if (
+            isinstance(noise_scale, bool)
+            or not isinstance(noise_scale, int | float)
+            or not (noise_scale > 0 and math.isfinite(noise_scale))
+        ):
             raise ValueError(f"noise_scale must be a finite float > 0, got {noise_scale!r}")
         if settings["score_target"] not in SCORE_TARGETS:
             raise ValueError(f"Unknown score_target {settings['score_target']!r}: expected one of {list(SCORE_TARGETS)}")
         for name in ("reward_coef", "ortho_coef", "ucb_coef"):
             settings[name] = _check_coefficient(name, settings[name])
         if settings["psi_target_mode"] not in PSI_TARGET_MODES:
-            raise ValueError(f"Unknown psi_target_mode {settings['psi_target_mode']!r}: expected one of {list(PSI_TARGET_MODES)}")
+            raise ValueError(
+                f"Unknown psi_target_mode {settings['psi_target_mode']!r}: expected one of {list(PSI_TARGET_MODES)}"
+            )
         if settings["psi_tau"] is not None:
             settings["psi_tau"] = _check_fraction("psi_tau", settings["psi_tau"])
         if not isinstance(settings["critic_trains_psi"], bool):
             raise ValueError(f"critic_trains_psi must be a bool, got {settings['critic_trains_psi']!r}")
         settings["exploration_epsilon"] = _check_fraction("exploration_epsilon", settings["exploration_epsilon"])
         if settings["ucb_coef"] > 0:
-            if isinstance(ucb_regularization, bool) or not isinstance(ucb_regularization, int | float) or not ucb_regularization > 0:
+            if (
+                isinstance(ucb_regularization, bool)
+                or not isinstance(ucb_regularization, int | float)
+                or not ucb_regularization > 0
+            ):
                 raise ValueError(f"ucb_regularization must be a float > 0, got {ucb_regularization!r}")
             _check_fraction("ucb_momentum", ucb_momentum, low_open=True)
             if isinstance(ucb_update_interval, bool) or not isinstance(ucb_update_interval, int) or ucb_update_interval < 1:
@@ -296,7 +318,9 @@ class DiffRepSAC(SAC):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self.noise_schedule = NoiseSchedule(self.noise_schedule_name, self.n_noise_levels, self.noise_scale, device=self.device)
+        self.noise_schedule = NoiseSchedule(
+            self.noise_schedule_name, self.n_noise_levels, self.noise_scale, device=self.device
+        )
         self.representation_lr_schedule = FloatSchedule(self.representation_lr)
         update_learning_rate(self.representation.optimizer, self.representation_lr_schedule(1.0))
         self.ucb_bonus = None
@@ -389,7 +413,9 @@ class DiffRepSAC(SAC):
             with th.set_grad_enabled(self.critic_trains_psi):
                 psi = self.critic.psi(replay_data.observations, replay_data.actions)
             head_outputs = [q_net.features(psi) for q_net in self.critic.q_networks]
-            current_q_values = [q_net.output(phi) for q_net, (phi, _) in zip(self.critic.q_networks, head_outputs, strict=True)]
+            current_q_values = [
+                q_net.output(phi) for q_net, (phi, _) in zip(self.critic.q_networks, head_outputs, strict=True)
+            ]
             rewards = replay_data.rewards
             if self.ucb_bonus is not None:
                 # Optimism (paper Algorithm 1): r + c·√(φᵀ Σ⁻¹ φ), Σ = λI + Σ φφᵀ.

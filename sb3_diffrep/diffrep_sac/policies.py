@@ -66,7 +66,9 @@ class PsiNetwork(BaseModel):
         features_dim: int,
         normalize_images: bool = True,
     ) -> None:
-        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
         self.feature_dim = feature_dim
         layers = create_mlp(
             features_dim + get_action_dim(action_space),
@@ -254,7 +256,9 @@ class DiffRepSACPolicy(SACPolicy):
             critic_net_arch = list(net_arch["qf"])
         self.feature_dim = _check_positive_int("policy_kwargs['feature_dim']", feature_dim)
         self.psi_net_arch = _check_arch("policy_kwargs['psi_net_arch']", [256] if psi_net_arch is None else psi_net_arch)
-        self.score_net_arch = _check_arch("policy_kwargs['score_net_arch']", [512] if score_net_arch is None else score_net_arch)
+        self.score_net_arch = _check_arch(
+            "policy_kwargs['score_net_arch']", [512] if score_net_arch is None else score_net_arch
+        )
         self.critic_net_arch = _check_arch(
             "policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, allow_empty=False
         )
@@ -270,8 +274,8 @@ class DiffRepSACPolicy(SACPolicy):
         self.psi_target_mode = _check_choice("psi_target_mode", psi_target_mode, PSI_TARGET_MODES)
         if critic_trains_psi and psi_target_mode == "ema":
             raise ValueError(
-                "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the Polyak copy ψ̄, "
-                "which no loss trains); use 'online' or 'ema_next'"
+                "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the "
+                "Polyak copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
             )
         self.critic_trains_psi = bool(critic_trains_psi)
         super().__init__(
@@ -352,10 +356,14 @@ class DiffRepSACPolicy(SACPolicy):
         )
         reward_head = None
         if self.reward_head:
-            reward_head = RFFHead(self.feature_dim, self.rff_dim, self.critic_net_arch, kind=self.rff_kind, layer_norm=self.layer_norm)
+            reward_head = RFFHead(
+                self.feature_dim, self.rff_dim, self.critic_net_arch, kind=self.rff_kind, layer_norm=self.layer_norm
+            )
         return DiffRepRepresentation(psi, score_head, reward_head).to(self.device)
 
-    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None, psi: PsiNetwork | None = None) -> DiffRepCritic:  # type: ignore[override]
+    def make_critic(  # type: ignore[override]
+        self, features_extractor: BaseFeaturesExtractor | None = None, psi: PsiNetwork | None = None
+    ) -> DiffRepCritic:
         """
         :param features_extractor: Unused (ψ carries the features extractor); kept for SB3's signature
         :param psi: The ψ network the heads read; defaults to the online ψ
