@@ -16,16 +16,22 @@ Usage::
 
 from __future__ import annotations
 
+import contextvars
 import runpy
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
+import optuna
 import rl_zoo3
 import rl_zoo3.enjoy
 import rl_zoo3.train
+from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER, convert_offpolicy_params, sample_sac_params
 
+import sb3_diffrep.envs  # noqa: F401  (registers SlimHumanoid-v5)
+from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES
 from sb3_diffrep.diffrep_sac import DiffRepSAC
 
 ALGO_NAME = "diffrep_sac"
@@ -46,11 +52,78 @@ def shipped_config_path() -> Path:
     )
 
 
+#: Names of the Diff-SR parameters the sampler adds to SAC's (as stored in the optuna trial).
+DIFFREP_TRIAL_PARAMS = ("feature_dim_pow", "feature_updates", "representation_lr", "noise_schedule")
+
+# policy_kwargs of the YAML entry being tuned, set by DiffRepExperimentManager.objective for the sampler of the
+# same trial (a context variable: optuna's --n-jobs threads each run their own objective).
+_yaml_policy_kwargs: contextvars.ContextVar[dict[str, Any]] = contextvars.ContextVar("yaml_policy_kwargs", default={})
+
+
+def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Turn an optuna trial's raw parameters into DiffRepSAC keyword arguments (also used by ``--trial-id``).
+
+    The SAC part is converted by the zoo's ``convert_offpolicy_params``; the Diff-SR part sets ``feature_updates``,
+    ``representation_lr``, ``noise_schedule`` (with its reference level count) and ``policy_kwargs["feature_dim"]``.
+
+    :param params: ``trial.params``
+    :return: Constructor keyword arguments
+    """
+    sac_params = {key: value for key, value in params.items() if key not in DIFFREP_TRIAL_PARAMS}
+    hyperparams = convert_offpolicy_params(sac_params)
+    if "feature_updates" in params:
+        hyperparams["feature_updates"] = params["feature_updates"]
+    if "representation_lr" in params:
+        hyperparams["representation_lr"] = params["representation_lr"]
+    if "noise_schedule" in params:
+        hyperparams["noise_schedule"] = params["noise_schedule"]
+        hyperparams["n_noise_levels"] = 1000 if params["noise_schedule"] in ("beta_cdf", "linear") else 50
+    if "feature_dim_pow" in params:
+        hyperparams["policy_kwargs"]["feature_dim"] = 2 ** params["feature_dim_pow"]
+    return hyperparams
+
+
+def sample_diffrep_sac_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Optuna sampler for DiffRepSAC: the zoo's SAC search space plus the Diff-SR settings. The sampled
+    ``policy_kwargs`` are merged over the YAML entry's ``policy_kwargs`` (the stock SAC sampler replaces them).
+
+    :param trial: The optuna trial
+    :param n_actions: Action dimension
+    :param n_envs: Number of envs
+    :param additional_args: The zoo's extra sampler arguments (HER settings)
+    :return: Constructor keyword arguments
+    """
+    sac_hyperparams = sample_sac_params(trial, n_actions, n_envs, additional_args)  # suggests SAC's parameters
+    trial.suggest_int("feature_dim_pow", 5, 9)  # feature_dim 32 .. 512
+    trial.suggest_int("feature_updates", 1, 4)
+    trial.suggest_float("representation_lr", 1e-4, 1e-2, log=True)
+    trial.suggest_categorical("noise_schedule", list(NOISE_SCHEDULES))
+    hyperparams = convert_diffrep_sac_params(trial.params)
+    for key in ("n_sampled_goal", "goal_selection_strategy"):  # HER's, already in replay_buffer_kwargs
+        hyperparams.pop(key, None)
+    if "replay_buffer_kwargs" in sac_hyperparams:
+        hyperparams["replay_buffer_kwargs"] = sac_hyperparams["replay_buffer_kwargs"]
+    hyperparams["policy_kwargs"] = {**_yaml_policy_kwargs.get(), **hyperparams["policy_kwargs"]}
+    return hyperparams
+
+
+class DiffRepExperimentManager(ExperimentManager):
+    """The zoo's ExperimentManager, telling the DiffRepSAC sampler which ``policy_kwargs`` the YAML entry has."""
+
+    def objective(self, trial: optuna.Trial) -> float:
+        if self.algo == ALGO_NAME:
+            _yaml_policy_kwargs.set(dict(self._hyperparams.get("policy_kwargs") or {}))
+        return super().objective(trial)
+
+
 def register() -> None:
     """Register DiffRepSAC in rl_zoo3's algorithm, sampler and converter tables (idempotent)."""
     rl_zoo3.ALGOS[ALGO_NAME] = DiffRepSAC
-    HYPERPARAMS_SAMPLER.setdefault(ALGO_NAME, sample_sac_params)
-    HYPERPARAMS_CONVERTER.setdefault(ALGO_NAME, convert_offpolicy_params)
+    HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_diffrep_sac_params
+    HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_diffrep_sac_params
+    rl_zoo3.train.ExperimentManager = DiffRepExperimentManager  # type: ignore[misc]
 
 
 def _algo_of(args: Sequence[str]) -> str | None:
@@ -104,6 +177,48 @@ COMMANDS: dict[str, str] = {
 }
 
 
+PLOT_COMMANDS = ("plot_train", "all_plots", "plot_from_file")
+
+
+def _pop_save_option(args: list[str]) -> tuple[list[str], str | None]:
+    """Remove our ``--save PATH`` option (plot commands) from the zoo arguments."""
+    for i, arg in enumerate(args):
+        if arg == "--save":
+            if i + 1 >= len(args):
+                raise SystemExit("--save needs a file name (e.g. --save curves.png)")
+            return args[:i] + args[i + 2 :], args[i + 1]
+        if arg.startswith("--save="):
+            return args[:i] + args[i + 1 :], arg.split("=", 1)[1]
+    return args, None
+
+
+def _run_plot(module: str, args: list[str]) -> None:
+    """
+    Run a zoo plot script; with ``--save out.png``, render off-screen and write every figure it made
+    (``out.png``, ``out_1.png``, ...) instead of showing them.
+    """
+    args, save_path = _pop_save_option(args)
+    if save_path is None:
+        _run_module(module, args)
+        return
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    from matplotlib import pyplot as plt
+
+    plt.close("all")
+    _run_module(module, args)
+    numbers = plt.get_fignums()
+    if not numbers:
+        raise SystemExit(f"{module} produced no figure: nothing saved to {save_path}")
+    target = Path(save_path)
+    for i, number in enumerate(numbers):
+        path = target if i == 0 else target.with_name(f"{target.stem}_{i}{target.suffix}")
+        plt.figure(number).savefig(path, bbox_inches="tight")
+        print(f"Saved {path}")
+    plt.close("all")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """
     ``python -m sb3_diffrep.zoo <command> [zoo flags...]``
@@ -124,6 +239,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         _run_function(rl_zoo3.train.train, "train", with_default_config(args))
     elif command == "enjoy":
         _run_function(rl_zoo3.enjoy.enjoy, "enjoy", args)
+    elif command in PLOT_COMMANDS:
+        _run_plot(COMMANDS[command], args)
     else:
         _run_module(COMMANDS[command], args)
 

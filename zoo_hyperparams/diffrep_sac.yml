@@ -1,15 +1,99 @@
 # rl-baselines3-zoo hyperparameters for DiffRepSAC (sb3_diffrep), used by
 #   python -m sb3_diffrep.zoo train --algo diffrep_sac --env <ENV_ID>
 # when no -conf/--conf-file is given. Keys other than the zoo's own (n_timesteps, policy, normalize, env_kwargs,
-# ...) go to the DiffRepSAC constructor; Diff-SR settings not listed use the library defaults (README, "Defaults").
+# ...) go to the DiffRepSAC constructor; settings not listed take the library defaults (README, "Defaults").
+#
+# Sources of the non-default values:
+#   [zoo]   rl_zoo3 2.9.2 hyperparams/sac.yml, the SAC entry for the same task (its -v4 entry for MuJoCo)
+#   [rlrep] the NeurIPS 2024 Diff-SR-SAC MuJoCo code (haotiansun14/rl-rep, agent/diffsrsac, main.py):
+#           `variant: neurips2024` (Beta-CDF noise, 4 representation updates at lr 3e-3, d = 256, sin RFF,
+#           1% epsilon-greedy, ELU actor) with its SAC loop: 25k random warm-up steps, initial temperature 0.1,
+#           target update every 2 steps, batch 256
+#   [paper] the paper's protocol: 200K environment steps on the MBBL tasks (Table 1)
+#   [cpu]   a deviation for cost on CPUs, with the measurement in the comment
 
-# Environments not listed: SB3 SAC's defaults with DiffRepSAC's library defaults.
+# Environments not listed: SAC's defaults with DiffRepSAC's library defaults.
 default:
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
 
-# Pendulum-v1: the zoo's sac.yml entry (20k steps, learning rate 1e-3).
+# [zoo] 20k steps, learning rate 1e-3
 Pendulum-v1:
   n_timesteps: 20000
   policy: 'MlpPolicy'
   learning_rate: !!float 1e-3
+
+# [zoo] every value is the zoo's tuned SAC entry
+MountainCarContinuous-v0:
+  n_timesteps: !!float 50000
+  policy: 'MlpPolicy'
+  learning_rate: !!float 3e-4
+  buffer_size: 50000
+  batch_size: 512
+  ent_coef: 0.1
+  train_freq: 32
+  gradient_steps: 32
+  gamma: 0.9999
+  tau: 0.01
+  learning_starts: 0
+  use_sde: True
+  policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64], use_expln=True)"
+
+# MuJoCo: [paper] 200K steps; [rlrep] reference configuration and SAC loop.
+# buffer_size 2e5 = the whole run (identical to the reference's 1e6 for a 200K-step run, 5x less memory).
+HalfCheetah-v5: &mujoco-paper
+  n_timesteps: !!float 2e5
+  policy: 'MlpPolicy'
+  variant: 'neurips2024'
+  learning_starts: 25000
+  ent_coef: 'auto_0.1'
+  target_update_interval: 2
+  batch_size: 256
+  buffer_size: 200000
+
+# MBBL gym_fhopper (Hopper-ET) = Hopper-v5 defaults
+Hopper-v5:
+  <<: *mujoco-paper
+
+# MBBL gym_fwalker2d (Walker-ET) = Walker2d-v5 defaults
+Walker2d-v5:
+  <<: *mujoco-paper
+
+# MBBL gym_fant (Ant-ET, 27-dim observation) = Ant-v5 without the contact forces (v5's default obs is 105-dim)
+Ant-v5:
+  <<: *mujoco-paper
+  env_kwargs:
+    include_cfrc_ext_in_observation: False
+
+# MBBL gym_humanoid (Humanoid-ET) = Humanoid-v5 defaults (348-dim observation).
+# [cpu] energy score head: the bilinear head's zeta has d x 348 outputs (~46M parameters), ~706 ms per
+# representation update on a 2-core CPU against ~20 ms for the energy head; for the reference head use
+#   -params "policy_kwargs:dict(score_model='bilinear')"
+Humanoid-v5:
+  <<: *mujoco-paper
+  policy_kwargs: "dict(score_model='energy')"
+
+# MBBL gym_slimhumanoid (S-Humanoid-ET, 45-dim observation): registered by sb3_diffrep.envs
+SlimHumanoid-v5:
+  <<: *mujoco-paper
+
+# [zoo] gamma 0.999 (Swimmer-v4 entry); not an MBBL task
+Swimmer-v5:
+  <<: *mujoco-paper
+  gamma: 0.999
+
+# MBBL gym_reacher = Reacher-v5 (50-step episodes); no zoo SAC entry
+Reacher-v5:
+  <<: *mujoco-paper
+
+# MBBL gym_invertedPendulum differs (reward -theta^2, 100 steps, no termination); v5 gives +1 per step
+InvertedPendulum-v5:
+  <<: *mujoco-paper
+
+# not an MBBL task; no zoo SAC entry
+InvertedDoublePendulum-v5:
+  <<: *mujoco-paper
+
+# not an MBBL task; no zoo SAC entry
+Pusher-v5:
+  <<: *mujoco-paper

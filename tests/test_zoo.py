@@ -1,0 +1,174 @@
+"""End-to-end rl-zoo commands through ``python -m sb3_diffrep.zoo`` at tiny budgets."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+import yaml
+
+from sb3_diffrep import DiffRepSAC
+from sb3_diffrep.zoo import (
+    ALGO_NAME,
+    convert_diffrep_sac_params,
+    main,
+    sample_diffrep_sac_params,
+    shipped_config_path,
+    with_default_config,
+)
+
+# Tiny settings passed with -params: the shipped YAML entry stays in force for everything else.
+TINY_PARAMS = [
+    "-params",
+    "learning_starts:50",
+    "batch_size:32",
+    "feature_updates:1",
+    "n_noise_levels:100",
+    "policy_kwargs:dict(net_arch=[16],feature_dim=8,psi_net_arch=[16],score_net_arch=[16],critic_net_arch=[16],rff_dim=8)",
+]
+
+
+@pytest.fixture
+def in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def _train(*extra):
+    main(
+        ["train", "--algo", ALGO_NAME, "--env", "Pendulum-v1", "-f", "logs", "--seed", "0", "-n", "200", *extra, *TINY_PARAMS]
+    )
+
+
+def test_default_config_injection():
+    args = with_default_config(["--algo", ALGO_NAME, "--env", "Pendulum-v1"])
+    assert args[-2:] == ["--conf-file", str(shipped_config_path())]
+    assert with_default_config(["--algo", "sac"]) == ["--algo", "sac"]
+    assert with_default_config(["--algo", ALGO_NAME, "-conf", "x.yml"]) == ["--algo", ALGO_NAME, "-conf", "x.yml"]
+
+
+def test_train_continue_enjoy(in_tmp):
+    _train("--eval-freq", "100", "--eval-episodes", "2")
+    run = in_tmp / "logs" / ALGO_NAME / "Pendulum-v1_1"
+    assert (run / "Pendulum-v1.zip").is_file() and (run / "best_model.zip").is_file()
+    evaluations = np.load(run / "evaluations.npz")
+    assert list(evaluations["timesteps"]) == [100, 200]
+    config = yaml.load((run / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader)  # noqa: S506
+    assert dict(config)["learning_rate"] == 1e-3  # from the shipped YAML
+    model = DiffRepSAC.load(run / "Pendulum-v1.zip")
+    assert model.policy.feature_dim == 8 and model.num_timesteps == 200
+
+    # continue training from the saved agent
+    _train("-i", str(run / "Pendulum-v1.zip"))
+    continued = DiffRepSAC.load(in_tmp / "logs" / ALGO_NAME / "Pendulum-v1_2" / "Pendulum-v1.zip")
+    # the zoo restarts the step counter on -i, but the update counter shows the training went on from the agent
+    assert continued._n_updates == 2 * model._n_updates > 0
+
+    main(["enjoy", "--algo", ALGO_NAME, "--env", "Pendulum-v1", "-f", "logs", "--no-render", "-n", "50", "--exp-id", "1"])
+
+
+def test_baselines_through_the_same_entry_point(in_tmp):
+    main(["train", "--algo", "sac", "--env", "Pendulum-v1", "-f", "logs", "-n", "120", "-params", "learning_starts:100"])
+    assert (in_tmp / "logs" / "sac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+
+
+def test_optimize_two_trials(in_tmp):
+    _train(
+        "-optimize", "--n-trials", "2", "--n-evaluations", "1", "--no-optim-plots", "--sampler", "random", "--pruner", "none"
+    )
+    reports = list((in_tmp / "logs" / ALGO_NAME).rglob("report_*.csv"))
+    assert reports
+
+
+def test_sampler_merges_yaml_policy_kwargs():
+    from sb3_diffrep.zoo import _yaml_policy_kwargs
+
+    _yaml_policy_kwargs.set({"psi_net_arch": [7], "feature_dim": 999})
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    trial = study.ask()
+    params = sample_diffrep_sac_params(trial, 1, 1, {"using_her_replay_buffer": False, "her_kwargs": {}})
+    assert params["policy_kwargs"]["psi_net_arch"] == [7]  # kept from the YAML
+    assert params["policy_kwargs"]["feature_dim"] == 2 ** trial.params["feature_dim_pow"]  # sampled wins
+    assert {"feature_updates", "representation_lr", "noise_schedule", "gamma", "batch_size"} <= params.keys()
+    # the converter (used by --trial-id) gives the same arguments from the stored trial parameters
+    converted = convert_diffrep_sac_params(trial.params)
+    assert converted["feature_updates"] == params["feature_updates"]
+    DiffRepSAC("MlpPolicy", "Pendulum-v1", **{k: v for k, v in params.items() if k != "policy_kwargs"})
+
+
+def test_two_workers_share_a_journal_storage(in_tmp):
+    storage = in_tmp / "study.log"
+    command = [
+        sys.executable, "-m", "sb3_diffrep.zoo", "train", "--algo", ALGO_NAME, "--env", "Pendulum-v1", "-f", "logs",
+        "-n", "150", "-optimize", "--n-trials", "1", "--n-evaluations", "1", "--no-optim-plots",
+        "--storage", str(storage), "--study-name", "shared", "--sampler", "random", "--pruner", "none", *TINY_PARAMS,
+    ]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    workers = [
+        subprocess.Popen(command, cwd=in_tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for _ in range(2)
+    ]
+    outputs = [worker.communicate(timeout=600)[0].decode() for worker in workers]
+    for worker, output in zip(workers, outputs, strict=True):
+        assert worker.returncode == 0, output[-3000:]
+    study = optuna.load_study(
+        study_name="shared", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage)))
+    )
+    assert len(study.trials) == 2
+    assert all(trial.state == optuna.trial.TrialState.COMPLETE for trial in study.trials)
+
+
+def test_record_video_and_plots(in_tmp):
+    _train("--eval-freq", "100", "--eval-episodes", "1")
+    main(
+        [
+            "record_video",
+            "--algo",
+            ALGO_NAME,
+            "--env",
+            "Pendulum-v1",
+            "-f",
+            "logs",
+            "-n",
+            "30",
+            "--exp-id",
+            "1",
+            "-o",
+            "videos",
+        ]
+    )
+    assert list(Path("videos").rglob("*.mp4"))
+    main(["plot_train", "-a", ALGO_NAME, "-e", "Pendulum-v1", "-f", "logs/", "-w", "1", "--save", "train.png"])
+    assert Path("train.png").stat().st_size > 0
+
+
+def test_yaml_entries_construct(tmp_path):
+    """Every entry of the shipped YAML builds a DiffRepSAC model through the zoo's own preprocessing."""
+    import argparse
+
+    import gymnasium as gym
+
+    from sb3_diffrep.zoo import DiffRepExperimentManager, register
+
+    register()
+    entries = yaml.safe_load(shipped_config_path().read_text())
+    mujoco_v5 = [name for name in entries if name.endswith("-v5")]
+    for name in ["default", "Pendulum-v1", "MountainCarContinuous-v0", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5",
+                 "Ant-v5", "Humanoid-v5", "Swimmer-v5", "Reacher-v5", "InvertedPendulum-v5",
+                 "InvertedDoublePendulum-v5", "Pusher-v5"]:  # fmt: skip
+        assert name in entries, name
+    for env_id in [name for name in entries if name != "default"]:
+        manager = DiffRepExperimentManager(
+            argparse.Namespace(), ALGO_NAME, env_id, str(tmp_path / "logs"), n_timesteps=10,
+            config=str(shipped_config_path()), hyperparams={"buffer_size": 1000}, eval_freq=-1, verbose=0,
+        )  # fmt: skip
+        model, _ = manager.setup_experiment()
+        assert isinstance(model, DiffRepSAC), env_id
+        if env_id in mujoco_v5:
+            assert model.variant == "neurips2024" and model.learning_starts == 25000, env_id
+        model.env.close()
+    ant = gym.make("Ant-v5", **entries["Ant-v5"]["env_kwargs"])
+    assert ant.observation_space.shape == (27,)  # MBBL's Ant observation
+    assert gym.make("SlimHumanoid-v5").observation_space.shape == (45,)
