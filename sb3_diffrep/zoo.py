@@ -57,7 +57,7 @@ DIFFREP_TRIAL_PARAMS = ("feature_dim_pow", "feature_updates", "representation_lr
 
 # policy_kwargs of the YAML entry being tuned, set by DiffRepExperimentManager.objective for the sampler of the
 # same trial (a context variable: optuna's --n-jobs threads each run their own objective).
-_yaml_policy_kwargs: contextvars.ContextVar[dict[str, Any]] = contextvars.ContextVar("yaml_policy_kwargs", default={})
+_yaml_policy_kwargs: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar("yaml_policy_kwargs", default=None)
 
 
 def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
@@ -105,7 +105,7 @@ def sample_diffrep_sac_params(trial: optuna.Trial, n_actions: int, n_envs: int, 
         hyperparams.pop(key, None)
     if "replay_buffer_kwargs" in sac_hyperparams:
         hyperparams["replay_buffer_kwargs"] = sac_hyperparams["replay_buffer_kwargs"]
-    hyperparams["policy_kwargs"] = {**_yaml_policy_kwargs.get(), **hyperparams["policy_kwargs"]}
+    hyperparams["policy_kwargs"] = {**(_yaml_policy_kwargs.get() or {}), **hyperparams["policy_kwargs"]}
     return hyperparams
 
 

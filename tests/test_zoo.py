@@ -56,7 +56,7 @@ def test_train_continue_enjoy(in_tmp):
     assert (run / "Pendulum-v1.zip").is_file() and (run / "best_model.zip").is_file()
     evaluations = np.load(run / "evaluations.npz")
     assert list(evaluations["timesteps"]) == [100, 200]
-    config = yaml.load((run / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader)  # noqa: S506
+    config = yaml.load((run / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert dict(config)["learning_rate"] == 1e-3  # from the shipped YAML
     model = DiffRepSAC.load(run / "Pendulum-v1.zip")
     assert model.policy.feature_dim == 8 and model.num_timesteps == 200
