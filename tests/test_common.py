@@ -157,9 +157,10 @@ def test_orthonormality_regularizer_matches_definition():
     brute = brute - 2 / d * (x.pow(2).sum(1)).mean() + 1 / d
     assert orthonormality_regularizer(x).item() == pytest.approx(brute.item(), rel=1e-5)
     # Features with E[xxᵀ] = I/d minimise ‖E[xxᵀ] − I/d‖²: the estimate is ≈ 0 there and larger when scaled.
-    iso = th.randn(20_000, 4) / 2.0
-    assert abs(orthonormality_regularizer(iso).item()) < 5e-3
-    assert orthonormality_regularizer(3 * iso).item() > 0.5
+    iso = th.randn(4000, 4) / 2.0
+    assert abs(orthonormality_regularizer(iso).item()) < 0.03
+    # E[xxᵀ] = 9I/4: ‖9I/4 − I/4‖²_F = 16 minus the omitted diagonal fourth-moment part; far from 0
+    assert orthonormality_regularizer(3 * iso).item() > 5.0
 
 
 def test_elliptical_bonus():

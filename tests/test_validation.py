@@ -61,7 +61,8 @@ class _DiscreteObsEnv(_DictObsEnv):
         (dict(policy_kwargs=dict(noise_embedding="fourier")), "noise_embedding"),
         (dict(policy_kwargs=dict(share_features_extractor=True)), "share_features_extractor"),
         (dict(policy_kwargs=dict(psi_target_mode="ema")), "psi_target_mode"),
-        (dict(policy_kwargs=dict(reward_head=True)), "reward_head"),
+        (dict(policy_kwargs=dict(reward_head=False)), "reward_head"),
+        (dict(reward_coef=0.0, policy_kwargs=dict(reward_head=True)), "reward_head"),
     ],
 )
 def test_invalid_settings(kwargs, match):

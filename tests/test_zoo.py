@@ -172,3 +172,23 @@ def test_yaml_entries_construct(tmp_path):
     ant = gym.make("Ant-v5", **entries["Ant-v5"]["env_kwargs"])
     assert ant.observation_space.shape == (27,)  # MBBL's Ant observation
     assert gym.make("SlimHumanoid-v5").observation_space.shape == (45,)
+
+
+def test_wheel_ships_the_yaml(tmp_path):
+    """An installed wheel (not only a source checkout) finds the shipped hyperparameters."""
+    import zipfile
+
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(tmp_path), str(root)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("sb3_diffrep-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "sb3_diffrep/zoo_hyperparams/diffrep_sac.yml" in names
+    target = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(target)
+    code = "import sys; sys.path.insert(0, sys.argv[1]); import sb3_diffrep.zoo as z; print(z.shipped_config_path())"
+    out = subprocess.run([sys.executable, "-c", code, str(target)], check=True, capture_output=True, text=True, cwd=tmp_path)
+    assert out.stdout.strip() == str(target / "sb3_diffrep" / "zoo_hyperparams" / "diffrep_sac.yml")

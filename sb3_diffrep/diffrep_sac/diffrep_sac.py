@@ -90,16 +90,17 @@ class DiffRepSAC(SAC):
         of all Diff-SR settings below and of the network sizes (see :mod:`sb3_diffrep.diffrep_sac.variants`).
         Arguments passed explicitly (not ``None``) override the variant.
     :param feature_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
-        (int >= 0; 0 freezes ψ). Default 4 (2024 code)
+        (int >= 0; 0 freezes ψ). Default 1 (2024 code: 4)
     :param representation_lr: Learning rate of ψ, the score head and the reward head (float or schedule).
-        Default 3e-3 (2024 code)
+        Default 3e-4 (2024 code: 3e-3, 2025 code: 1e-4)
     :param noise_schedule: ``"beta_cdf"`` (2024 code: ᾱ = 1 − BetaCDF(x; 0.3, 0.1), low noise only), ``"vp"``
         (2025 code), ``"linear"`` (DDPM) or ``"cosine"``. Default ``"beta_cdf"``
     :param n_noise_levels: Number of noise levels of the schedule. Default 1000
     :param noise_scale: Scale σ of the perturbation noise, ``s̃′ = √ᾱ s′ + σ√(1 − ᾱ) ε``. Default 0.449 (2024 code)
     :param score_target: ``"score"`` (2024 code: σ·score with its level weighting) or ``"epsilon"``
         (2025 code: ε-prediction). Default ``"score"``
-    :param reward_coef: Weight of the reward-prediction loss on ψ (0 disables the head; 0.1 in the 2025 code)
+    :param reward_coef: Weight of the reward-prediction loss on ψ (0 disables the head). Default 0.1
+        (2025 code; the 2024 code has none)
     :param ortho_coef: Weight of the orthonormality regulariser of the critic features in the critic loss
         (0 disables it, as in every released configuration)
     :param psi_target_mode: ``"online"`` (ψ for all features, 2024 code), ``"ema_next"`` (a Polyak copy ψ̄ for

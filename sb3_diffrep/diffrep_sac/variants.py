@@ -27,15 +27,17 @@ from typing import Any
 
 from torch import nn
 
-#: Diff-SR arguments of ``DiffRepSAC`` and their library defaults (``variant=None``).
+#: Diff-SR arguments of ``DiffRepSAC`` and their library defaults (``variant=None``): the 2024 MuJoCo
+#: configuration, except for one representation update per step at lr 3e-4 (instead of 4 at 3e-3) and the 2025
+#: code's reward head (0.1), chosen by measurement on Pendulum-v1 (README, "Library defaults").
 LIBRARY_DEFAULTS: dict[str, Any] = dict(
-    feature_updates=4,
-    representation_lr=3e-3,
+    feature_updates=1,
+    representation_lr=3e-4,
     noise_schedule="beta_cdf",
     n_noise_levels=1000,
     noise_scale=0.449,
     score_target="score",
-    reward_coef=0.0,
+    reward_coef=0.1,
     ortho_coef=0.0,
     psi_target_mode="online",
     psi_tau=0.005,
