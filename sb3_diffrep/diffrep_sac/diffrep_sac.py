@@ -115,6 +115,10 @@ class DiffRepSAC(SAC):
     :param ucb_regularization: ``λ`` of ``Σ = λI + Σφφᵀ``
     :param ucb_momentum: Rate of the running feature covariance behind ``Σ``
     :param ucb_update_interval: Recompute ``Σ⁻¹`` every this many gradient steps
+    :param check_finite: Raise a ``ValueError`` naming the quantity and the step when an observation, a reward or
+        a loss (score, reward head, critic, actor, entropy) is NaN or infinite, before it reaches an optimizer.
+        The checks use values already computed (one ``np.isfinite`` per env step, the logged losses), so they
+        cost little; ``False`` turns them off
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
     :param policy_kwargs: Additional arguments to be passed to the policy on creation (see ``DiffRepSACPolicy``)
@@ -170,6 +174,7 @@ class DiffRepSAC(SAC):
         ucb_regularization: float = 1.0,
         ucb_momentum: float = 0.01,
         ucb_update_interval: int = 10,
+        check_finite: bool = True,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -262,6 +267,9 @@ class DiffRepSAC(SAC):
         self.ucb_momentum = ucb_momentum
         self.ucb_update_interval = ucb_update_interval
         self.ucb_bonus: EllipticalBonus | None = None
+        if not isinstance(check_finite, bool):
+            raise ValueError(f"check_finite must be a bool, got {check_finite!r}")
+        self.check_finite = check_finite
 
         if _init_setup_model:
             self._setup_model()
@@ -353,6 +361,50 @@ class DiffRepSAC(SAC):
                 action = self.policy.unscale_action(buffer_action)
         return action, buffer_action
 
+    def _check_loss(self, name: str, value: float, gradient_step: int) -> float:
+        """Raise if a loss is not finite (when ``check_finite``); return it unchanged otherwise."""
+        if self.check_finite and not math.isfinite(value):
+            raise ValueError(
+                f"Non-finite {name} ({value}) at gradient step {self._n_updates + gradient_step} "
+                f"(env step {self.num_timesteps}); no optimizer was stepped with it. Check the observations and rewards "
+                f"(e.g. with VecNormalize or VecCheckNan), or lower the learning rates"
+            )
+        return value
+
+    def _actor_action_log_prob(self, observations: th.Tensor, gradient_step: int) -> tuple[th.Tensor, th.Tensor]:
+        """``actor.action_log_prob``, turning torch's distribution-argument error into one that names the step."""
+        try:
+            return self.actor.action_log_prob(observations)
+        except ValueError as error:
+            if not self.check_finite:
+                raise
+            raise ValueError(
+                f"Non-finite actor output (the Gaussian's mean or std) at gradient step {self._n_updates + gradient_step} "
+                f"(env step {self.num_timesteps}); the actor's parameters have diverged"
+            ) from error
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """SAC's transition storage, refusing non-finite observations and rewards (when ``check_finite``)."""
+        if self.check_finite:
+            for name, values in (("observation", new_obs), ("reward", reward)):
+                finite = np.isfinite(values)
+                if not finite.all():
+                    env_indices = np.flatnonzero(~finite.reshape(finite.shape[0], -1).all(axis=1)).tolist()
+                    raise ValueError(
+                        f"Non-finite {name} from the environment at env step {self.num_timesteps} (env index "
+                        f"{env_indices}): {values[env_indices[0]]!r}; it was not stored in the replay buffer. "
+                        f"Pass check_finite=False to store it anyway"
+                    )
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
     def _representation_losses(self, replay_data: ReplayBufferSamples) -> dict[str, th.Tensor]:
         """
         Representation objective on one minibatch: denoising score matching of the next state with the factorised
@@ -392,12 +444,12 @@ class DiffRepSAC(SAC):
             for _ in range(self.feature_updates):
                 replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
                 losses = self._representation_losses(replay_data)
+                for key in ("score_loss", "reward_loss", "psi_norm"):
+                    if key in losses:
+                        logs[key].append(self._check_loss(key, losses[key].item(), gradient_step))
                 self.representation.optimizer.zero_grad()
                 losses["loss"].backward()
                 self.representation.optimizer.step()
-                for key in ("score_loss", "reward_loss", "psi_norm"):
-                    if key in losses:
-                        logs[key].append(losses[key].item())
             # The actor-critic step uses the last representation minibatch, as the 2024 code does.
             if replay_data is None:
                 replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -405,9 +457,9 @@ class DiffRepSAC(SAC):
 
             if self.use_sde:
                 self.actor.reset_noise()
-            actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+            actions_pi, log_prob = self._actor_action_log_prob(replay_data.observations, gradient_step)
             log_prob = log_prob.reshape(-1, 1)
-            ent_coef = self._entropy_coefficient_step(log_prob, logs)
+            ent_coef = self._entropy_coefficient_step(log_prob, logs, gradient_step)
 
             # 2. Critic: Q_k = w_kᵀ φ_k(s,a) + b_k with φ_k = ELU(W_k RFF_k(ψ(s,a))), soft Bellman target with
             #    clipped double Q. ψ is not trained by this loss unless `critic_trains_psi`.
@@ -426,18 +478,18 @@ class DiffRepSAC(SAC):
                 rewards = rewards + bonus
                 logs["ucb_bonus"].append(bonus.mean().item())
             with th.no_grad():
-                next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
+                next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, gradient_step)
                 next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
                 next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
                 next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
                 target_q_values = rewards + (1 - replay_data.dones) * discounts * next_q_values
             critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
             assert isinstance(critic_loss, th.Tensor)
-            logs["critic_loss"].append(critic_loss.item())
+            logs["critic_loss"].append(self._check_loss("critic_loss", critic_loss.item(), gradient_step))
             if self.ortho_coef > 0:
                 ortho_loss = sum(orthonormality_regularizer(pre) for _, pre in head_outputs)
                 assert isinstance(ortho_loss, th.Tensor)
-                logs["ortho_loss"].append(ortho_loss.item())
+                logs["ortho_loss"].append(self._check_loss("ortho_loss", ortho_loss.item(), gradient_step))
                 critic_loss = critic_loss + self.ortho_coef * ortho_loss
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
@@ -447,7 +499,7 @@ class DiffRepSAC(SAC):
             q_values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
             min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
             actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
-            logs["actor_loss"].append(actor_loss.item())
+            logs["actor_loss"].append(self._check_loss("actor_loss", actor_loss.item(), gradient_step))
             self.actor.optimizer.zero_grad()
             actor_loss.backward()
             self.actor.optimizer.step()
@@ -465,12 +517,15 @@ class DiffRepSAC(SAC):
         for key, values in logs.items():
             self.logger.record(f"train/{key}", float(np.mean(values)))
 
-    def _entropy_coefficient_step(self, log_prob: th.Tensor, logs: dict[str, list[float]]) -> th.Tensor:
+    def _entropy_coefficient_step(
+        self, log_prob: th.Tensor, logs: dict[str, list[float]], gradient_step: int = 0
+    ) -> th.Tensor:
         """
         SAC's temperature update (before the critic, as in SB3): ``J(α) = −E[log α · (log π + H̄)]``.
 
         :param log_prob: ``log π(a_π|s)`` of the minibatch, shape ``(B, 1)``
         :param logs: Where to append ``ent_coef`` / ``ent_coef_loss``
+        :param gradient_step: Index of the gradient step in this ``train()`` call (for error messages)
         :return: The (detached) entropy coefficient α to use in this step
         """
         if self.ent_coef_optimizer is None or self.log_ent_coef is None:
@@ -480,7 +535,7 @@ class DiffRepSAC(SAC):
         assert isinstance(self.target_entropy, float)
         ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
         logs["ent_coef"].append(ent_coef.item())
-        logs["ent_coef_loss"].append(ent_coef_loss.item())
+        logs["ent_coef_loss"].append(self._check_loss("ent_coef_loss", ent_coef_loss.item(), gradient_step))
         self.ent_coef_optimizer.zero_grad()
         ent_coef_loss.backward()
         self.ent_coef_optimizer.step()
