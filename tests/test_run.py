@@ -139,3 +139,12 @@ def test_exploration_epsilon_replaces_actions():
     assert actions.shape == (200, 1) and np.all(np.abs(actions) <= 1)
     assert actions.std() > 0.4  # uniform on [-1, 1] has std 0.577
     assert not np.allclose(actions[:4], deterministic)
+
+
+def test_library_defaults():
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", tau=0.02, policy_kwargs=dict(feature_dim=8))
+    assert (model.feature_updates, model.representation_lr, model.reward_coef) == (1, 3e-4, 0.1)
+    assert model.noise_schedule.name == "beta_cdf" and model.noise_scale == 0.449 and model.score_target == "score"
+    assert model.psi_tau == 0.02  # follows tau unless set
+    assert model.exploration_epsilon == 0.0 and model.psi_target_mode == "online" and not model.critic_trains_psi
+    assert model.representation.reward_head is not None and model.check_finite

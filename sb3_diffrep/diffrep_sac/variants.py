@@ -27,25 +27,6 @@ from typing import Any
 
 from torch import nn
 
-#: Diff-SR arguments of ``DiffRepSAC`` and their library defaults (``variant=None``): the 2024 MuJoCo
-#: configuration, except for one representation update per step at lr 3e-4 (instead of 4 at 3e-3) and the 2025
-#: code's reward head (0.1), chosen by measurement on Pendulum-v1 (README, "Library defaults").
-LIBRARY_DEFAULTS: dict[str, Any] = dict(
-    feature_updates=1,
-    representation_lr=3e-4,
-    noise_schedule="beta_cdf",
-    n_noise_levels=1000,
-    noise_scale=0.449,
-    score_target="score",
-    reward_coef=0.1,
-    ortho_coef=0.0,
-    psi_target_mode="online",
-    psi_tau=0.005,
-    critic_trains_psi=False,
-    exploration_epsilon=0.0,
-    ucb_coef=0.0,
-)
-
 VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "neurips2024": dict(
         algorithm=dict(
@@ -58,6 +39,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
             reward_coef=0.0,
             ortho_coef=0.0,
             psi_target_mode="online",
+            psi_tau=None,
             critic_trains_psi=False,
             exploration_epsilon=0.01,
             ucb_coef=0.0,
@@ -108,6 +90,18 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
             noise_embedding_dim=128,
         ),
     ),
+}
+
+#: Diff-SR arguments of ``DiffRepSAC`` and their library defaults (``variant=None``): the 2024 MuJoCo
+#: configuration, except for one representation update per step at lr 3e-4 (instead of 4 at 3e-3), the 2025
+#: code's reward head (0.1), chosen by measurement on Pendulum-v1 (README, "Library defaults"), and no ε-greedy.
+#: ``psi_tau=None`` means "the same as ``tau``".
+LIBRARY_DEFAULTS: dict[str, Any] = {
+    **VARIANTS["neurips2024"]["algorithm"],
+    "feature_updates": 1,
+    "representation_lr": 3e-4,
+    "reward_coef": 0.1,
+    "exploration_epsilon": 0.0,
 }
 
 #: SAC-loop settings of each reference code (pass them as ``DiffRepSAC`` arguments or in the zoo YAML).
