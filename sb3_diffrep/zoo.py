@@ -122,7 +122,7 @@ def register() -> None:
     """Register DiffRepSAC in rl_zoo3's algorithm, sampler and converter tables (idempotent)."""
     rl_zoo3.ALGOS[ALGO_NAME] = DiffRepSAC
     HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_diffrep_sac_params
-    HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_diffrep_sac_params
+    HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_diffrep_sac_params  # type: ignore[assignment]
     rl_zoo3.train.ExperimentManager = DiffRepExperimentManager  # type: ignore[misc]
 
 

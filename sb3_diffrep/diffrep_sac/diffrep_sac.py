@@ -335,7 +335,7 @@ class DiffRepSAC(SAC):
         self.ucb_bonus = None
         if self.ucb_coef > 0:
             self.ucb_bonus = EllipticalBonus(
-                self.critic.q_networks[0].features_dim,
+                self.critic.heads[0].features_dim,
                 coef=self.ucb_coef,
                 regularization=self.ucb_regularization,
                 momentum=self.ucb_momentum,
@@ -394,7 +394,8 @@ class DiffRepSAC(SAC):
     ) -> None:
         """SAC's transition storage, refusing non-finite observations and rewards (when ``check_finite``)."""
         if self.check_finite:
-            for name, values in (("observation", new_obs), ("reward", reward)):
+            observations = list(new_obs.values()) if isinstance(new_obs, dict) else [new_obs]
+            for name, values in [*(("observation", obs) for obs in observations), ("reward", reward)]:
                 finite = np.isfinite(values)
                 if not finite.all():
                     env_indices = np.flatnonzero(~finite.reshape(finite.shape[0], -1).all(axis=1)).tolist()
@@ -465,10 +466,8 @@ class DiffRepSAC(SAC):
             #    clipped double Q. ψ is not trained by this loss unless `critic_trains_psi`.
             with th.set_grad_enabled(self.critic_trains_psi):
                 psi = self.critic.psi(replay_data.observations, replay_data.actions)
-            head_outputs = [q_net.features(psi) for q_net in self.critic.q_networks]
-            current_q_values = [
-                q_net.output(phi) for q_net, (phi, _) in zip(self.critic.q_networks, head_outputs, strict=True)
-            ]
+            head_outputs = [q_net.features(psi) for q_net in self.critic.heads]
+            current_q_values = [q_net.output(phi) for q_net, (phi, _) in zip(self.critic.heads, head_outputs, strict=True)]
             rewards = replay_data.rewards
             if self.ucb_bonus is not None:
                 # Optimism (paper Algorithm 1): r + c·√(φᵀ Σ⁻¹ φ), Σ = λI + Σ φφᵀ.

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import torch as th
 from gymnasium import spaces
@@ -80,6 +80,7 @@ class PsiNetwork(BaseModel):
         self.net = nn.Sequential(*layers)
 
     def forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        assert self.features_extractor is not None
         features = self.extract_features(obs, self.features_extractor)
         return self.net(th.cat([features, actions], dim=1))
 
@@ -151,6 +152,11 @@ class DiffRepCritic(BaseModel):
         self.q_networks = nn.ModuleList(
             [RFFHead(psi.feature_dim, rff_dim, net_arch, kind=rff_kind, layer_norm=layer_norm) for _ in range(n_critics)]
         )
+
+    @property
+    def heads(self) -> list[RFFHead]:
+        """The ``n_critics`` Q heads."""
+        return [cast(RFFHead, q_net) for q_net in self.q_networks]
 
     def q_values(self, psi_features: th.Tensor) -> tuple[th.Tensor, ...]:
         """
@@ -263,7 +269,7 @@ class DiffRepSACPolicy(SACPolicy):
             "policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, allow_empty=False
         )
         self.rff_dim = _check_positive_int("policy_kwargs['rff_dim']", feature_dim if rff_dim is None else rff_dim)
-        _check_positive_int("policy_kwargs['n_critics']", n_critics)
+        self.n_critics = _check_positive_int("policy_kwargs['n_critics']", n_critics)
         self.rff_kind = _check_choice("policy_kwargs['rff_kind']", rff_kind, RFF_KINDS)
         self.layer_norm = bool(layer_norm)
         self.representation_activation_fn = representation_activation_fn
@@ -373,7 +379,7 @@ class DiffRepSACPolicy(SACPolicy):
             self.observation_space,
             self.action_space,  # type: ignore[arg-type]
             psi=self.representation.psi if psi is None else psi,
-            n_critics=self.critic_kwargs["n_critics"],
+            n_critics=self.n_critics,
             rff_dim=self.rff_dim,
             net_arch=self.critic_net_arch,
             rff_kind=self.rff_kind,
