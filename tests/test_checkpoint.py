@@ -25,13 +25,14 @@ _SCRIPT = textwrap.dedent("""
     from sb3_diffrep.checkpoint import ResumableCheckpointCallback, load_checkpoint
     from tests.conftest import tiny_kwargs
 
-    mode, folder, options = sys.argv[1], sys.argv[2], eval(sys.argv[3])
+    mode, folder, env_id = sys.argv[1:4]
+    total, at, options = int(sys.argv[4]), int(sys.argv[5]), eval(sys.argv[6])
     if mode == "full":
-        model = DiffRepSAC("MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs(**options))
-        model.learn(1000, callback=ResumableCheckpointCallback(600, folder, keep_last=1))
+        model = DiffRepSAC("MlpPolicy", env_id, seed=0, **tiny_kwargs(**options))
+        model.learn(total, callback=ResumableCheckpointCallback(at, folder, keep_last=1))
     else:
-        model = load_checkpoint(f"{folder}/checkpoint_600_steps.ckpt", env="Pendulum-v1")
-        model.learn(400, reset_num_timesteps=False)
+        model = load_checkpoint(f"{folder}/checkpoint_{at}_steps.ckpt", env=env_id)
+        model.learn(total - at, reset_num_timesteps=False)
     th.save(model.get_parameters(), f"{folder}/{mode}.pt")
     """)
 
@@ -47,14 +48,22 @@ def _flatten(obj, prefix=""):
         yield prefix, obj
 
 
-@pytest.mark.parametrize("options", [dict(), dict(psi_target_mode="ema", ucb_coef=0.1, exploration_epsilon=0.2)])
-def test_resume_in_a_new_process_is_bit_identical(tmp_path, options):
+@pytest.mark.parametrize(
+    "env_id, total, at, options",
+    [
+        ("Pendulum-v1", 1000, 600, dict()),
+        ("Pendulum-v1", 1000, 600, dict(psi_target_mode="ema", ucb_coef=0.1, exploration_epsilon=0.2)),
+        ("Hopper-v5", 400, 250, dict()),  # MuJoCo integration state; episodes end early, so resets are replayed too
+    ],
+)
+def test_resume_in_a_new_process_is_bit_identical(tmp_path, env_id, total, at, options):
     script = tmp_path / "run.py"
     script.write_text(_SCRIPT)
     root = str(__import__("pathlib").Path(__file__).resolve().parents[1])
     for mode in ("full", "resume"):
         env = {**os.environ, "PYTHONPATH": root}
-        subprocess.run([sys.executable, str(script), mode, str(tmp_path), repr(options)], check=True, cwd=root, env=env)
+        arguments = [mode, str(tmp_path), env_id, str(total), str(at), repr(options)]
+        subprocess.run([sys.executable, str(script), *arguments], check=True, cwd=root, env=env)
     full = dict(_flatten(th.load(tmp_path / "full.pt", weights_only=False)))
     resumed = dict(_flatten(th.load(tmp_path / "resume.pt", weights_only=False)))
     assert full.keys() == resumed.keys()
