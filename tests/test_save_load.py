@@ -58,7 +58,7 @@ def test_save_load_roundtrip(tmp_path, options):
     actions, _ = model.predict(observations, deterministic=True)
     model.save(tmp_path / "model.zip")
 
-    for kwargs in [dict(), dict(env=make_vec_env("Pendulum-v1", n_envs=1)), dict(device="cpu")]:
+    for kwargs in [dict(), dict(env=make_vec_env("Pendulum-v1", n_envs=1)), dict(env="Pendulum-v1"), dict(device="cpu")]:
         loaded = DiffRepSAC.load(tmp_path / "model.zip", **kwargs)
         _assert_same_state(params, loaded.get_parameters())
         np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], actions)
