@@ -1,0 +1,51 @@
+"""The benchmark end to end at a tiny budget: CSVs, curves, summary, resumability, throughput mode."""
+
+import numpy as np
+import pytest
+
+from sb3_diffrep.benchmark import PROFILES, constructor_kwargs, interquartile_mean_ci, main, zoo_entry
+
+
+def test_entries_per_algorithm():
+    # ours from the shipped YAML, the baselines from rl_zoo3 (v4 entry for a v5 task)
+    assert zoo_entry("diffrep_sac", "HalfCheetah-v5")["variant"] == "neurips2024"
+    assert zoo_entry("sac", "HalfCheetah-v5")["learning_starts"] == 10000
+    assert zoo_entry("crossq", "Hopper-v5")["policy_delay"] == 3
+    kwargs, env_kwargs = constructor_kwargs(zoo_entry("diffrep_sac", "Ant-v5"))
+    assert env_kwargs == {"include_cfrc_ext_in_observation": False} and "env_kwargs" not in kwargs
+    kwargs, _ = constructor_kwargs(zoo_entry("crossq", "HalfCheetah-v5"))
+    assert kwargs["policy_kwargs"]["net_arch"]["qf"] == [2048, 2048]
+    assert PROFILES["paper"].seeds == 4 and set(PROFILES["paper"].envs.values()) == {200_000}
+
+
+def test_iqm_ci():
+    iqm, low, high = interquartile_mean_ci(np.array([1.0, 2.0, 3.0, 4.0, 100.0]))
+    assert iqm == pytest.approx(3.0) and low <= iqm <= high
+
+
+def test_benchmark_end_to_end(tmp_path, capsys):
+    args = ["--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "200", "--seeds", "3"]
+    args += ["--eval-freq", "100", "--eval-episodes", "1", "--window", "100", "--out", str(tmp_path), "--threads", "1"]
+    main(args)
+    runs = tmp_path / "runs" / "Pendulum-v1"
+    for algo in ("diffrep_sac", "sac"):
+        for seed in range(3):
+            table = np.genfromtxt(runs / algo / f"seed{seed}.csv", delimiter=",", names=True)
+            assert list(table["step"]) == [100, 200]
+            assert np.all(table["env_steps_per_s"] > 0) and np.all(table["peak_memory_mb"] > 0)
+            assert (runs / algo / f"seed{seed}.done").exists()
+    assert (tmp_path / "curves_Pendulum-v1.png").stat().st_size > 0
+    summary = (tmp_path / "summary.md").read_text()
+    assert "| diffrep_sac | 3 |" in summary and "| sac | 3 |" in summary and "[" in summary
+    # a second call skips finished runs; an interrupted one (no .done marker) is run again
+    finished = (runs / "sac" / "seed0.csv").stat().st_mtime_ns
+    (runs / "sac" / "seed1.done").unlink()
+    main(args)
+    assert (runs / "sac" / "seed0.csv").stat().st_mtime_ns == finished
+    assert (runs / "sac" / "seed1.done").exists()
+
+
+def test_throughput_mode(capsys):
+    main(["--throughput", "--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "60", "--warmup", "110"])
+    out = capsys.readouterr().out
+    assert "| diffrep_sac |" in out and "| sac |" in out and "1.00" in out
