@@ -16,10 +16,11 @@ Usage::
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import runpy
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -147,22 +148,25 @@ def with_default_config(args: Sequence[str]) -> list[str]:
     return args
 
 
-def _run_function(function: Callable[[], None], prog: str, args: list[str]) -> None:
+@contextlib.contextmanager
+def _argv(prog: str, args: list[str]) -> Iterator[None]:
+    """Run the zoo's argparse-based entry points on ``args`` (they read ``sys.argv``)."""
     saved = sys.argv
     sys.argv = [prog, *args]
     try:
-        function()
+        yield
     finally:
         sys.argv = saved
+
+
+def _run_function(function: Callable[[], None], prog: str, args: list[str]) -> None:
+    with _argv(prog, args):
+        function()
 
 
 def _run_module(module: str, args: list[str]) -> None:
-    saved = sys.argv
-    sys.argv = [module, *args]
-    try:
+    with _argv(module, args):
         runpy.run_module(module, run_name="__main__", alter_sys=True)
-    finally:
-        sys.argv = saved
 
 
 #: Sub-commands: the zoo's ``train``/``enjoy`` functions, and the zoo scripts that only have a ``__main__`` block.

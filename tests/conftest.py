@@ -22,6 +22,15 @@ def tiny_kwargs(**overrides: Any) -> dict[str, Any]:
     return kwargs
 
 
+def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
+    """Flatten nested dicts/lists (``get_parameters()``, optimizer state dicts) into ``{"a.b.0.": leaf}``."""
+    if isinstance(obj, dict):
+        return {key: leaf for name, value in obj.items() for key, leaf in flatten(value, f"{prefix}{name}.").items()}
+    if isinstance(obj, list | tuple):
+        return {key: leaf for i, value in enumerate(obj) for key, leaf in flatten(value, f"{prefix}{i}.").items()}
+    return {prefix: obj}
+
+
 @pytest.fixture
 def tiny() -> Any:
     return tiny_kwargs

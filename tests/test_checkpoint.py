@@ -15,7 +15,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.checkpoint import ResumableCheckpointCallback, load_checkpoint, read_checkpoint, save_checkpoint
-from tests.conftest import tiny_kwargs
+from tests.conftest import flatten, tiny_kwargs
 
 _SCRIPT = textwrap.dedent("""
     import sys
@@ -37,17 +37,6 @@ _SCRIPT = textwrap.dedent("""
     """)
 
 
-def _flatten(obj, prefix=""):
-    if isinstance(obj, dict):
-        for key, value in obj.items():
-            yield from _flatten(value, f"{prefix}{key}.")
-    elif isinstance(obj, list | tuple):
-        for i, value in enumerate(obj):
-            yield from _flatten(value, f"{prefix}{i}.")
-    else:
-        yield prefix, obj
-
-
 @pytest.mark.parametrize(
     "env_id, total, at, options",
     [
@@ -64,8 +53,8 @@ def test_resume_in_a_new_process_is_bit_identical(tmp_path, env_id, total, at, o
         env = {**os.environ, "PYTHONPATH": root}
         arguments = [mode, str(tmp_path), env_id, str(total), str(at), repr(options)]
         subprocess.run([sys.executable, str(script), *arguments], check=True, cwd=root, env=env)
-    full = dict(_flatten(th.load(tmp_path / "full.pt", weights_only=False)))
-    resumed = dict(_flatten(th.load(tmp_path / "resume.pt", weights_only=False)))
+    full = flatten(th.load(tmp_path / "full.pt", weights_only=False))
+    resumed = flatten(th.load(tmp_path / "resume.pt", weights_only=False))
     assert full.keys() == resumed.keys()
     assert any("representation.optimizer" in key for key in full)
     for key, value in full.items():

@@ -8,7 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.diffrep_sac import DiffRepSACPolicy
-from tests.conftest import tiny_kwargs
+from tests.conftest import flatten, tiny_kwargs
 
 OPTIONS = [
     dict(),
@@ -20,28 +20,14 @@ OPTIONS = [
 def _assert_same_state(params_a: dict, params_b: dict) -> None:
     assert params_a.keys() == params_b.keys()
     for name in params_a:
-        flat_a = _flatten(params_a[name])
-        flat_b = _flatten(params_b[name])
+        flat_a = flatten(params_a[name])
+        flat_b = flatten(params_b[name])
         assert flat_a.keys() == flat_b.keys(), name
         for key in flat_a:
             if isinstance(flat_a[key], th.Tensor):
                 assert th.equal(flat_a[key].cpu(), flat_b[key].cpu()), f"{name}.{key}"
             else:
                 assert flat_a[key] == flat_b[key], f"{name}.{key}"
-
-
-def _flatten(obj, prefix=""):
-    if isinstance(obj, dict):
-        out = {}
-        for key, value in obj.items():
-            out.update(_flatten(value, f"{prefix}{key}."))
-        return out
-    if isinstance(obj, list | tuple):
-        out = {}
-        for i, value in enumerate(obj):
-            out.update(_flatten(value, f"{prefix}{i}."))
-        return out
-    return {prefix: obj}
 
 
 @pytest.mark.parametrize("options", OPTIONS)

@@ -44,6 +44,12 @@ def _check_coefficient(name: str, value: Any) -> float:
     return float(value)
 
 
+def _check_positive(name: str, value: Any, accepted: str = "a finite float > 0") -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"{name} must be {accepted}, got {value!r}")
+    return float(value)
+
+
 def _check_fraction(name: str, value: Any, low_open: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not (0 < value <= 1 if low_open else 0 <= value <= 1):
         interval = "(0, 1]" if low_open else "[0, 1]"
@@ -285,24 +291,10 @@ class DiffRepSAC(SAC):
         if isinstance(feature_updates, bool) or not isinstance(feature_updates, int | np.integer) or feature_updates < 0:
             raise ValueError(f"feature_updates must be an int >= 0, got {feature_updates!r}")
         settings["feature_updates"] = int(feature_updates)
-        representation_lr = settings["representation_lr"]
-        if not callable(representation_lr):
-            if (
-                isinstance(representation_lr, bool)
-                or not isinstance(representation_lr, int | float)
-                or not representation_lr > 0
-            ):
-                raise ValueError(f"representation_lr must be a float > 0 or a schedule, got {representation_lr!r}")
-            if not math.isfinite(representation_lr):
-                raise ValueError(f"representation_lr must be finite, got {representation_lr!r}")
+        if not callable(settings["representation_lr"]):
+            _check_positive("representation_lr", settings["representation_lr"], "a finite float > 0 or a schedule")
         make_alpha_bar(settings["noise_schedule"], settings["n_noise_levels"])  # raises on unknown name / bad count
-        noise_scale = settings["noise_scale"]
-        if (
-            isinstance(noise_scale, bool)
-            or not isinstance(noise_scale, int | float)
-            or not (noise_scale > 0 and math.isfinite(noise_scale))
-        ):
-            raise ValueError(f"noise_scale must be a finite float > 0, got {noise_scale!r}")
+        _check_positive("noise_scale", settings["noise_scale"])
         if settings["score_target"] not in SCORE_TARGETS:
             raise ValueError(f"Unknown score_target {settings['score_target']!r}: expected one of {list(SCORE_TARGETS)}")
         for name in ("reward_coef", "ortho_coef", "ucb_coef"):
@@ -317,12 +309,7 @@ class DiffRepSAC(SAC):
             raise ValueError(f"critic_trains_psi must be a bool, got {settings['critic_trains_psi']!r}")
         settings["exploration_epsilon"] = _check_fraction("exploration_epsilon", settings["exploration_epsilon"])
         if settings["ucb_coef"] > 0:
-            if (
-                isinstance(ucb_regularization, bool)
-                or not isinstance(ucb_regularization, int | float)
-                or not ucb_regularization > 0
-            ):
-                raise ValueError(f"ucb_regularization must be a float > 0, got {ucb_regularization!r}")
+            _check_positive("ucb_regularization", ucb_regularization)
             _check_fraction("ucb_momentum", ucb_momentum, low_open=True)
             if isinstance(ucb_update_interval, bool) or not isinstance(ucb_update_interval, int) or ucb_update_interval < 1:
                 raise ValueError(f"ucb_update_interval must be an int >= 1, got {ucb_update_interval!r}")
