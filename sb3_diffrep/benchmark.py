@@ -160,7 +160,28 @@ class _EvalRecorder(BaseCallback):
         return True
 
 
-def run_one(algo: str, env_id: str, seed: int, steps: int, eval_freq: int, eval_episodes: int, csv_path: Path) -> None:
+def merge_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param base: Constructor keyword arguments (from a YAML entry)
+    :param overrides: Arguments that replace them; a ``policy_kwargs`` dict is merged key by key
+    :return: The merged arguments (the inputs are not modified)
+    """
+    merged = {**base, **overrides}
+    if "policy_kwargs" in overrides:
+        merged["policy_kwargs"] = {**(base.get("policy_kwargs") or {}), **overrides["policy_kwargs"]}
+    return merged
+
+
+def run_one(
+    algo: str,
+    env_id: str,
+    seed: int,
+    steps: int,
+    eval_freq: int,
+    eval_episodes: int,
+    csv_path: Path,
+    overrides: dict[str, Any] | None = None,
+) -> None:
     """
     Train one (algorithm, env, seed) and write its evaluation CSV; ``<csv>.done`` marks completion.
 
@@ -171,8 +192,10 @@ def run_one(algo: str, env_id: str, seed: int, steps: int, eval_freq: int, eval_
     :param eval_freq: Env steps between evaluations
     :param eval_episodes: Deterministic episodes per evaluation
     :param csv_path: Output CSV
+    :param overrides: Constructor arguments replacing the YAML entry's (see :func:`merge_kwargs`)
     """
     kwargs, _ = constructor_kwargs(zoo_entry(algo, env_id))
+    kwargs = merge_kwargs(kwargs, overrides or {})
     _, env_kwargs = constructor_kwargs(zoo_entry("diffrep_sac", env_id))  # one env definition for every algorithm
     # Short budgets: cap the warm-up at a quarter of the run, for every algorithm alike (no cap at the paper's 200K).
     kwargs["learning_starts"] = min(kwargs.get("learning_starts", 100), max(steps // 4, 1))
@@ -217,7 +240,14 @@ def interquartile_mean_ci(values: np.ndarray, seed: int = 0) -> tuple[float, flo
 
 
 def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
-    """Write ``summary.md`` and one ``curves_<env>.png`` per env; return the markdown."""
+    """
+    Write ``summary.md`` and one ``curves_<env>.png`` per env; return the markdown.
+
+    :param out: Results folder
+    :param envs: Gymnasium ids
+    :param algos: Run labels to report first; other labels found under ``runs/<env>/`` follow
+    :param window: Env steps of the final window of the paper's statistic
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -234,7 +264,10 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
         speeds: dict[str, float] = {}
         figure, axis = plt.subplots(figsize=(6, 4))
         rows = []
-        for algo in algos:
+        # Also report runs of other labels found in the same folder (e.g. from an earlier command with --diffrep-name).
+        folder = out / "runs" / env_id
+        others = sorted(path.name for path in folder.iterdir() if path.is_dir() and path.name not in algos) if folder.exists() else []
+        for algo in [*algos, *others]:
             runs = load_runs(out, env_id, algo)
             if not runs:
                 continue
@@ -314,7 +347,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--throughput", action="store_true", help="measure env steps/s side by side instead")
     parser.add_argument("--warmup", type=int, default=300, help="throughput mode: untimed env steps first")
     parser.add_argument("--rounds", type=int, default=3, help="throughput mode: alternating rounds")
-    parser.add_argument("--diffrep-kwargs", default="dict()", help="throughput mode: extra DiffRepSAC arguments")
+    parser.add_argument(
+        "--diffrep-kwargs", default="dict()", help="DiffRepSAC arguments over its YAML entry, e.g. \"dict(variant='neurips2024')\""
+    )
+    parser.add_argument(
+        "--diffrep-name", default="diffrep_sac", help="label of the DiffRepSAC runs (results folder, tables, plots)"
+    )
     args = parser.parse_args(argv)
     if args.threads > 0:
         th.set_num_threads(args.threads)
@@ -340,19 +378,33 @@ def main(argv: list[str] | None = None) -> None:
     if not envs:
         parser.error("give --envs or --profile")
     algos = args.algos or list(profile.algos)
+    labels = {args.diffrep_name if algo == "diffrep_sac" else algo: algo for algo in algos}
+    if len(labels) < len(algos):
+        parser.error(f"--diffrep-name {args.diffrep_name!r} is also the name of an algorithm")
+    diffrep_kwargs = eval(args.diffrep_kwargs, {"dict": dict, "nn": nn, "th": th})
     seeds = range(args.seeds if args.seeds is not None else profile.seeds)
     eval_freq = args.eval_freq or profile.eval_freq
     out = Path(args.out)
-    tasks = [(env, algo, seed) for env in envs for algo in algos for seed in seeds]
+    tasks = [(env, label, seed) for env in envs for label in labels for seed in seeds]
     from tqdm.rich import tqdm
 
     with tqdm(total=len(tasks), desc="runs") as progress:
-        for env_id, algo, seed in tasks:
-            csv_path = out / "runs" / env_id / algo / f"seed{seed}.csv"
+        for env_id, label, seed in tasks:
+            csv_path = out / "runs" / env_id / label / f"seed{seed}.csv"
             if not csv_path.with_suffix(".done").exists():  # finished runs are skipped; partial ones start over
-                run_one(algo, env_id, seed, envs[env_id], eval_freq, args.eval_episodes or profile.eval_episodes, csv_path)
+                algo = labels[label]
+                run_one(
+                    algo,
+                    env_id,
+                    seed,
+                    envs[env_id],
+                    eval_freq,
+                    args.eval_episodes or profile.eval_episodes,
+                    csv_path,
+                    overrides=diffrep_kwargs if algo == "diffrep_sac" else None,
+                )
             progress.update(1)
-    print(summarize(out, list(envs), algos, args.window or profile.window))
+    print(summarize(out, list(envs), list(labels), args.window or profile.window))
 
 
 if __name__ == "__main__":

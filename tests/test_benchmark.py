@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from sb3_diffrep.benchmark import PROFILES, constructor_kwargs, interquartile_mean_ci, main, zoo_entry
+from sb3_diffrep.benchmark import PROFILES, constructor_kwargs, interquartile_mean_ci, main, merge_kwargs, zoo_entry
 
 
 def test_entries_per_algorithm():
     # ours from the shipped YAML, the baselines from rl_zoo3 (v4 entry for a v5 task)
-    assert zoo_entry("diffrep_sac", "HalfCheetah-v5")["variant"] == "neurips2024"
+    assert zoo_entry("diffrep_sac", "HalfCheetah-v5")["learning_starts"] == 25000
     assert zoo_entry("sac", "HalfCheetah-v5")["learning_starts"] == 10000
     assert zoo_entry("crossq", "Hopper-v5")["policy_delay"] == 3
     kwargs, env_kwargs = constructor_kwargs(zoo_entry("diffrep_sac", "Ant-v5"))
@@ -49,3 +49,27 @@ def test_throughput_mode(capsys):
     main(["--throughput", "--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "60", "--warmup", "110"])
     out = capsys.readouterr().out
     assert "| diffrep_sac |" in out and "| sac |" in out and "1.00" in out
+
+
+def test_overrides_merge_policy_kwargs():
+    base = {"learning_rate": 1e-3, "policy_kwargs": {"net_arch": [64], "score_model": "energy"}}
+    merged = merge_kwargs(base, {"policy_kwargs": {"score_model": "bilinear"}, "feature_updates": 2})
+    assert merged == {
+        "learning_rate": 1e-3,
+        "feature_updates": 2,
+        "policy_kwargs": {"net_arch": [64], "score_model": "bilinear"},
+    }
+    assert base["policy_kwargs"]["score_model"] == "energy"
+
+
+def test_labelled_diffrep_runs_share_the_summary(tmp_path):
+    common = ["--envs", "Pendulum-v1", "--steps", "150", "--seeds", "1", "--eval-freq", "150", "--eval-episodes", "1"]
+    common += ["--window", "150", "--out", str(tmp_path), "--threads", "1"]
+    main(["--algos", "diffrep_sac", "sac", *common])
+    main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", *common])
+    main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common])  # skipped: done
+    summary = (tmp_path / "summary.md").read_text()
+    for label in ("diffrep_sac", "sac", "bilinear"):
+        assert f"| {label} | 1 |" in summary
+    with pytest.raises(SystemExit):
+        main(["--algos", "diffrep_sac", "sac", "--diffrep-name", "sac", *common])

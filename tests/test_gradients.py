@@ -89,3 +89,52 @@ def test_target_update_interval_counts_over_the_run():
         snapshots.append(_changed(before, model.critic_target))
     expected = [(start + i) % 2 == 0 for i in range(4)]
     assert snapshots == expected
+
+
+@pytest.mark.parametrize("options", [dict(), dict(psi_target_mode="ema"), dict(critic_trains_psi=True)])
+def test_train_restores_requires_grad(options):
+    # The actor loss freezes ψ and the heads for its backward pass; they must be trainable again afterwards.
+    model = _model(**options)
+    model.train(gradient_steps=2, batch_size=32)
+    assert all(p.requires_grad for p in model.critic.parameters())
+    assert all(p.requires_grad for p in model.representation.parameters())
+    if model.psi_target is not None:
+        assert not any(p.requires_grad for p in model.psi_target.parameters())
+
+
+def test_frozen_actor_loss_gives_the_same_actor_gradient():
+    from sb3_diffrep.diffrep_sac.diffrep_sac import _frozen
+
+    model = _model()
+    obs = th.as_tensor(model.replay_buffer.observations[:16, 0], dtype=th.float32)
+
+    def actor_gradient(freeze: bool) -> list[th.Tensor]:
+        model.actor.zero_grad(set_to_none=True)
+        th.manual_seed(1)
+        actions, _ = model.actor.action_log_prob(obs)
+        parameters = model._actor_loss_frozen_parameters if freeze else []
+        with _frozen(parameters):
+            q_values = th.cat(model.critic(obs, actions), dim=1)
+        q_values.min(dim=1).values.mean().backward()
+        return [p.grad.clone() for p in model.actor.parameters() if p.grad is not None]
+
+    unfrozen = actor_gradient(False)
+    model.critic.zero_grad(set_to_none=True)
+    model.representation.zero_grad(set_to_none=True)
+    frozen = actor_gradient(True)
+    assert len(frozen) == len(unfrozen) > 0
+    for a, b in zip(frozen, unfrozen, strict=True):
+        th.testing.assert_close(a, b)
+    assert all(p.grad is None for p in model.critic.parameters())
+    assert all(p.grad is None for p in model.representation.psi.parameters())
+
+
+@pytest.mark.parametrize("mode", ["online", "ema_next"])
+def test_batched_psi_forward_matches_separate_forwards(mode):
+    model = _model(psi_target_mode=mode)
+    data = model.replay_buffer.sample(32)
+    next_actions = th.rand_like(data.actions) * 2 - 1
+    psi, next_psi = model._critic_psi(data, next_actions)
+    th.testing.assert_close(psi, model.critic.psi(data.observations, data.actions))
+    th.testing.assert_close(next_psi, model.critic_target.psi(data.next_observations, next_actions))
+    assert not psi.requires_grad and not next_psi.requires_grad

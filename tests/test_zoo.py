@@ -167,7 +167,8 @@ def test_yaml_entries_construct(tmp_path):
         model, _ = manager.setup_experiment()
         assert isinstance(model, DiffRepSAC), env_id
         if env_id in mujoco_v5:
-            assert model.variant == "neurips2024" and model.learning_starts == 25000, env_id
+            assert model.variant is None and model.learning_starts == 25000, env_id
+            assert model.policy.score_model == "energy" and model.target_update_interval == 2, env_id
         model.env.close()
     ant = gym.make("Ant-v5", **entries["Ant-v5"]["env_kwargs"])
     assert ant.observation_space.shape == (27,)  # MBBL's Ant observation

@@ -5,10 +5,12 @@
 #
 # Sources of the non-default values:
 #   [zoo]   rl_zoo3 2.9.2 hyperparams/sac.yml, the SAC entry for the same task (its -v4 entry for MuJoCo)
-#   [rlrep] the NeurIPS 2024 Diff-SR-SAC MuJoCo code (haotiansun14/rl-rep, agent/diffsrsac, main.py):
-#           `variant: neurips2024` (Beta-CDF noise, 4 representation updates at lr 3e-3, d = 256, sin RFF,
-#           1% epsilon-greedy, ELU actor) with its SAC loop: 25k random warm-up steps, initial temperature 0.1,
-#           target update every 2 steps, batch 256
+#   [rlrep] the NeurIPS 2024 Diff-SR-SAC MuJoCo code (haotiansun14/rl-rep, agent/diffsrsac, main.py), its SAC
+#           loop: 25k random warm-up steps, initial temperature 0.1, target update every 2 steps, batch 256.
+#           Its representation settings (bilinear head, 4 representation updates at lr 3e-3, 1% epsilon-greedy,
+#           ELU actor) are `variant: neurips2024`; add  -params variant:"'neurips2024'"  to train with them
+#           (about 6x slower per env step on a CPU, docs/perf-notes.md). Without it: the library defaults
+#           (energy score head, one representation update at lr 3e-4, reward head 0.1; README "Library defaults").
 #   [paper] the paper's protocol: 200K environment steps on the MBBL tasks (Table 1)
 #   [cpu]   a deviation for cost on CPUs, with the measurement in the comment
 
@@ -39,12 +41,11 @@ MountainCarContinuous-v0:
   use_sde: True
   policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64], use_expln=True)"
 
-# MuJoCo: [paper] 200K steps; [rlrep] reference configuration and SAC loop.
+# MuJoCo: [paper] 200K steps; [rlrep] SAC loop; library-default representation.
 # buffer_size 2e5 = the whole run (identical to the reference's 1e6 for a 200K-step run, 5x less memory).
 HalfCheetah-v5: &mujoco-paper
   n_timesteps: !!float 2e5
   policy: 'MlpPolicy'
-  variant: 'neurips2024'
   learning_starts: 25000
   ent_coef: 'auto_0.1'
   target_update_interval: 2
@@ -66,12 +67,10 @@ Ant-v5:
     include_cfrc_ext_in_observation: False
 
 # MBBL gym_humanoid (Humanoid-ET) = Humanoid-v5 defaults (348-dim observation).
-# [cpu] energy score head: the bilinear head's zeta has d x 348 outputs (~46M parameters), ~706 ms per
-# representation update on a 2-core CPU against ~20 ms for the energy head; for the reference head use
-#   -params "policy_kwargs:dict(score_model='bilinear')"
+# [cpu] with variant neurips2024 also pass  -params "policy_kwargs:dict(score_model='energy')": the bilinear
+# head's zeta has d x 348 outputs (~46M parameters), ~706 ms per representation update on a 2-core CPU.
 Humanoid-v5:
   <<: *mujoco-paper
-  policy_kwargs: "dict(score_model='energy')"
 
 # MBBL gym_slimhumanoid (S-Humanoid-ET, 45-dim observation): registered by sb3_diffrep.envs
 SlimHumanoid-v5:

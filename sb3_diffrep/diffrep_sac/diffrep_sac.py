@@ -6,6 +6,8 @@ import io
 import math
 import pathlib
 from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -15,7 +17,7 @@ from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
@@ -33,6 +35,27 @@ from sb3_diffrep.diffrep_sac.policies import (
 from sb3_diffrep.diffrep_sac.variants import resolve_variant
 
 SelfDiffRepSAC = TypeVar("SelfDiffRepSAC", bound="DiffRepSAC")
+
+
+@contextmanager
+def _frozen(parameters: list[th.nn.Parameter]) -> Iterator[None]:
+    """Switch off ``requires_grad`` of ``parameters`` (all trainable) inside the block, so no gradient is computed for them."""
+    for param in parameters:
+        param.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for param in parameters:
+            param.requires_grad_(True)
+
+
+def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchObs:
+    """Stack two observation batches (tensors or dicts of tensors) along the batch dimension."""
+    if isinstance(first, dict):
+        assert isinstance(second, dict)
+        return {key: th.cat([first[key], second[key]]) for key in first}
+    assert isinstance(second, th.Tensor)
+    return th.cat([first, second])
 
 # Arguments that shape the policy's networks: DiffRepSAC passes them on through ``policy_kwargs``.
 _POLICY_ARGUMENTS = ("psi_target_mode", "critic_trains_psi")
@@ -335,6 +358,10 @@ class DiffRepSAC(SAC):
         super()._create_aliases()
         self.representation = self.policy.representation
         self.psi_target = self.policy.psi_target
+        # Trainable parameters the actor loss passes through (the critic heads and the ψ they read).
+        self._actor_loss_frozen_parameters = [
+            param for param in [*self.critic.parameters(), *self.critic.psi.parameters()] if param.requires_grad
+        ]
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
@@ -395,6 +422,28 @@ class DiffRepSAC(SAC):
                     )
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
+    def _critic_psi(self, replay_data: ReplayBufferSamples, next_actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        ψ features of the critic's current pairs ``(s, a)`` and of the target's next pairs ``(s′, a′)``.
+
+        When both are read from the same network without gradient (``psi_target_mode="online"``, the critic not
+        training ψ), the two batches go through ψ in one forward pass.
+
+        :param replay_data: The minibatch
+        :param next_actions: ``a′ ~ π(·|s′)``
+        :return: ``(ψ(s, a), ψ_target(s′, a′))``
+        """
+        if self.critic.psi is self.critic_target.psi and not self.critic_trains_psi:
+            with th.no_grad():
+                observations = _concatenate_observations(replay_data.observations, replay_data.next_observations)
+                both = self.critic.psi(observations, th.cat([replay_data.actions, next_actions]))
+            return both[: replay_data.actions.shape[0]], both[replay_data.actions.shape[0] :]
+        with th.set_grad_enabled(self.critic_trains_psi):
+            psi = self.critic.psi(replay_data.observations, replay_data.actions)
+        with th.no_grad():
+            next_psi = self.critic_target.psi(replay_data.next_observations, next_actions)
+        return psi, next_psi
+
     def _representation_losses(self, replay_data: ReplayBufferSamples) -> dict[str, th.Tensor]:
         """
         Representation objective on one minibatch: denoising score matching of the next state with the factorised
@@ -453,8 +502,9 @@ class DiffRepSAC(SAC):
 
             # 2. Critic: Q_k = w_kᵀ φ_k(s,a) + b_k with φ_k = ELU(W_k RFF_k(ψ(s,a))), soft Bellman target with
             #    clipped double Q. ψ is not trained by this loss unless `critic_trains_psi`.
-            with th.set_grad_enabled(self.critic_trains_psi):
-                psi = self.critic.psi(replay_data.observations, replay_data.actions)
+            with th.no_grad():
+                next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, gradient_step)
+            psi, next_psi = self._critic_psi(replay_data, next_actions)
             head_outputs = [q_net.features(psi) for q_net in self.critic.heads]
             current_q_values = [q_net.output(phi) for q_net, (phi, _) in zip(self.critic.heads, head_outputs, strict=True)]
             rewards = replay_data.rewards
@@ -466,8 +516,7 @@ class DiffRepSAC(SAC):
                 rewards = rewards + bonus
                 logs["ucb_bonus"].append(bonus.mean().item())
             with th.no_grad():
-                next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, gradient_step)
-                next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
+                next_q_values = th.cat(self.critic_target.q_values(next_psi), dim=1)
                 next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
                 next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
                 target_q_values = rewards + (1 - replay_data.dones) * discounts * next_q_values
@@ -483,8 +532,10 @@ class DiffRepSAC(SAC):
             critic_loss.backward()
             self.critic.optimizer.step()
 
-            # 3. Actor: as SAC, through Q(s, a_π(s)) = heads(ψ(s, a_π(s))); only the actor is stepped.
-            q_values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
+            # 3. Actor: as SAC, through Q(s, a_π(s)) = heads(ψ(s, a_π(s))); only the actor is stepped, so ψ and the
+            #    heads are frozen for this backward pass (SB3's SAC computes and discards their gradients).
+            with _frozen(self._actor_loss_frozen_parameters):
+                q_values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
             min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
             actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
             logs["actor_loss"].append(self._check_loss("actor_loss", actor_loss.item(), gradient_step))

@@ -186,7 +186,8 @@ class DiffRepSACPolicy(SACPolicy):
     :param features_extractor_kwargs: Keyword arguments of the features extractor
     :param normalize_images: Whether to divide image observations by 255
     :param optimizer_class: Optimizer of actor, critic and representation
-    :param optimizer_kwargs: Keyword arguments of the optimizers (excluding the learning rate)
+    :param optimizer_kwargs: Keyword arguments of the optimizers (excluding the learning rate); ``None`` means
+        ``dict(fused=True)`` for Adam and AdamW (torch's fused implementation, on CPU and GPU)
     :param n_critics: Number of Q heads sharing ψ
     :param share_features_extractor: Must be False: ψ owns its features extractor, trained by the
         representation loss
@@ -198,7 +199,8 @@ class DiffRepSACPolicy(SACPolicy):
     :param rff_kind: ``"sin"`` (2024 code) or ``"sincos"`` (2025 code)
     :param layer_norm: LayerNorm in ψ, the score head and on the critic input and hidden layers (2025 code)
     :param representation_activation_fn: Activation of ψ and the score head
-    :param score_model: ``"bilinear"`` (ζ ∈ R^{d×|S|}) or ``"energy"`` (ζ = ∇ν by autograd)
+    :param score_model: ``"energy"`` (ν ∈ R^d, ζ = ∇ν by autograd: the paper's EBM, the library default) or
+        ``"bilinear"`` (ζ ∈ R^{d×|S|} as a network output, as in both reference codes)
     :param noise_embedding: How the noise level enters ζ: ``"alpha_bar"`` (raw ᾱ) or ``"sinusoidal"``
     :param noise_embedding_dim: Dimension of the sinusoidal noise embedding
     :param reward_head: Whether to build the reward-prediction head on ψ (set by ``DiffRepSAC`` from ``reward_coef``)
@@ -239,7 +241,7 @@ class DiffRepSACPolicy(SACPolicy):
         rff_kind: str = "sin",
         layer_norm: bool = False,
         representation_activation_fn: type[nn.Module] = nn.ELU,
-        score_model: str = "bilinear",
+        score_model: str = "energy",
         noise_embedding: str = "alpha_bar",
         noise_embedding_dim: int = 32,
         reward_head: bool = False,
@@ -284,6 +286,10 @@ class DiffRepSACPolicy(SACPolicy):
                 "Polyak copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
             )
         self.critic_trains_psi = bool(critic_trains_psi)
+        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            # One fused kernel per optimizer step instead of a Python loop over the parameters: 3.3 ms of a 28.5 ms
+            # gradient step on HalfCheetah-v5 on one CPU thread (docs/perf-notes.md). Same update rule.
+            optimizer_kwargs = dict(fused=True)
         super().__init__(
             observation_space,
             action_space,
@@ -411,6 +417,10 @@ class DiffRepSACPolicy(SACPolicy):
         return data
 
     def set_training_mode(self, mode: bool) -> None:
+        # SB3 calls this up to three times per env step (collect_rollouts, predict, train); each call walks every
+        # module, so skip the walk when nothing would change.
+        if all(module.training == mode for module in (self, self.actor, self.critic, self.representation)):
+            return
         super().set_training_mode(mode)
         self.representation.train(mode)
 

@@ -1,0 +1,64 @@
+"""
+Time one gradient step (``model.train(gradient_steps=1)``, batch 256) of DiffRepSAC configurations against SB3 SAC,
+alternating in rounds in one process. Used for docs/perf-notes.md.
+
+    python scripts/profile_step.py --env HalfCheetah-v5 --configs "dict()" "dict(policy_kwargs=dict(score_model='energy'))"
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+
+import sb3_diffrep.envs  # noqa: F401  (registers SlimHumanoid-v5)
+from sb3_diffrep import DiffRepSAC
+
+
+def build(algo: str, env_id: str, kwargs: dict, seed: int = 0):
+    env = gym.make(env_id)
+    cls = SAC if algo == "sac" else DiffRepSAC
+    model = cls("MlpPolicy", env, learning_starts=0, batch_size=256, seed=seed, verbose=0, **kwargs)
+    # Fill the buffer with random transitions, then build the logger through a tiny learn() call.
+    model.learning_starts = 2000
+    model.learn(2000)
+    return model
+
+
+def time_steps(model, n: int) -> float:
+    start = time.perf_counter()
+    model.train(gradient_steps=n, batch_size=256)
+    return (time.perf_counter() - start) / n * 1000.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--configs", nargs="+", default=["dict()"], help="DiffRepSAC keyword arguments, one dict each")
+    parser.add_argument("--steps", type=int, default=100, help="gradient steps per round")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--no-sac", action="store_true")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    names = ([] if args.no_sac else ["sac"]) + args.configs
+    models = {name: build("sac" if name == "sac" else "diffrep_sac", args.env, {} if name == "sac" else eval(name)) for name in names}
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for model in models.values():
+        time_steps(model, 10)  # warm-up
+    for _ in range(args.rounds):
+        for name, model in models.items():
+            times[name].append(time_steps(model, args.steps))
+    reference = np.median(times["sac"]) if "sac" in times else None
+    for name in names:
+        median = float(np.median(times[name]))
+        ratio = f"  {reference / median:.2f}x SAC's step rate" if reference else ""
+        print(f"{median:8.2f} ms/gradient step  {name}{ratio}")
+
+
+if __name__ == "__main__":
+    main()
