@@ -39,17 +39,18 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack
 from torch import nn
 
-import sb3_diffrep.envs  # noqa: F401  (registers SlimHumanoid-v5)
 from sb3_diffrep.diffrep_sac import DiffRepSAC
+from sb3_diffrep.envs import base_env_id
 from sb3_diffrep.zoo import shipped_config_path
 
 ALGORITHMS: dict[str, type[OffPolicyAlgorithm]] = {"diffrep_sac": DiffRepSAC, "sac": SAC, "tqc": TQC, "crossq": CrossQ}
 CSV_FIELDS = ["step", "eval_return_mean", "eval_return_std", "wall_time_s", "env_steps_per_s", "peak_memory_mb"]
 # Zoo-only YAML keys: not constructor arguments.
-_ZOO_KEYS = {"n_timesteps", "n_envs", "policy", "env_kwargs"}
-_UNSUPPORTED_ZOO_KEYS = {"normalize", "frame_stack", "env_wrapper", "vec_env_wrapper", "callback", "noise_type", "noise_std"}
+_ZOO_KEYS = {"n_timesteps", "n_envs", "policy", "env_kwargs", "frame_stack"}
+_UNSUPPORTED_ZOO_KEYS = {"normalize", "env_wrapper", "vec_env_wrapper", "callback", "noise_type", "noise_std"}
 
 
 @dataclasses.dataclass
@@ -68,6 +69,15 @@ PROFILES: dict[str, Profile] = {
     # Sized for a 2-core CPU (about an hour for diffrep_sac and sac; tqc/crossq add to it).
     "quick": Profile(
         envs={"Pendulum-v1": 8000, "InvertedPendulum-v5": 10_000, "Reacher-v5": 10_000, "HalfCheetah-v5": 20_000},
+        seeds=3,
+        eval_freq=2000,
+        eval_episodes=5,
+        window=4000,
+        algos=("diffrep_sac", "sac"),
+    ),
+    # State-based POMDPs: velocities hidden, the last 3 observations stacked (zoo_hyperparams, *-MaskedVel-v5).
+    "pomdp": Profile(
+        envs={"HalfCheetah-MaskedVel-v5": 20_000, "Hopper-MaskedVel-v5": 20_000},
         seeds=3,
         eval_freq=2000,
         eval_episodes=5,
@@ -104,7 +114,8 @@ def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
 
         path = Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
     entries = yaml.safe_load(path.read_text())
-    for key in (env_id, env_id.replace("-v5", "-v4"), "default"):
+    base_id = base_env_id(env_id)  # a -MaskedVel-v5 POMDP takes its task's hyperparameters
+    for key in dict.fromkeys((env_id, base_id, base_id.replace("-v5", "-v4"), "default")):
         if key in entries:
             return dict(entries[key])
     raise ValueError(f"No entry for {env_id} (nor a default) in {path}")
@@ -115,7 +126,7 @@ def constructor_kwargs(entry: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
     Turn a zoo entry into constructor keyword arguments and env kwargs.
 
     :param entry: A YAML entry
-    :return: ``(kwargs, env_kwargs)``
+    :return: ``(kwargs, env_kwargs)``; ``env_kwargs`` also holds ``frame_stack`` when the entry stacks frames
     """
     unsupported = _UNSUPPORTED_ZOO_KEYS & entry.keys()
     if unsupported:
@@ -130,13 +141,37 @@ def constructor_kwargs(entry: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
             kwargs[key] = linear_schedule(float(value[4:]))
     if isinstance(kwargs.get("train_freq"), list):
         kwargs["train_freq"] = tuple(kwargs["train_freq"])
-    return kwargs, dict(entry.get("env_kwargs") or {})
+    env_kwargs = dict(entry.get("env_kwargs") or {})
+    if entry.get("frame_stack"):
+        env_kwargs["frame_stack"] = int(entry["frame_stack"])
+    return kwargs, env_kwargs
+
+
+def make_benchmark_env(env_id: str, env_kwargs: dict[str, Any], seed: int, monitor: bool = False) -> VecEnv:
+    """
+    :param env_id: Gymnasium id
+    :param env_kwargs: ``gym.make`` keyword arguments, plus ``frame_stack`` (``VecFrameStack``) if given
+    :param seed: Seed of the env
+    :param monitor: Whether to wrap the env in a ``Monitor`` (evaluation env: episode returns)
+    :return: A one-env ``VecEnv``
+    """
+    make_kwargs = {key: value for key, value in env_kwargs.items() if key != "frame_stack"}
+
+    def make() -> gym.Env:
+        env = gym.make(env_id, **make_kwargs)
+        return Monitor(env) if monitor else env
+
+    venv: VecEnv = DummyVecEnv([make])
+    venv.seed(seed)
+    if env_kwargs.get("frame_stack"):
+        venv = VecFrameStack(venv, n_stack=env_kwargs["frame_stack"])
+    return venv
 
 
 class _EvalRecorder(BaseCallback):
     """Deterministic evaluation every ``eval_freq`` steps, one CSV row each."""
 
-    def __init__(self, eval_env: gym.Env, eval_freq: int, n_episodes: int, writer: Any, handle: Any) -> None:
+    def __init__(self, eval_env: VecEnv, eval_freq: int, n_episodes: int, writer: Any, handle: Any) -> None:
         super().__init__()
         self.eval_env, self.eval_freq, self.n_episodes = eval_env, eval_freq, n_episodes
         self.writer, self.handle = writer, handle
@@ -200,9 +235,8 @@ def run_one(
     # Short budgets: cap the warm-up at a quarter of the run, for every algorithm alike (no cap at the paper's 200K).
     kwargs["learning_starts"] = min(kwargs.get("learning_starts", 100), max(steps // 4, 1))
     kwargs["buffer_size"] = min(kwargs.get("buffer_size", 1_000_000), steps)
-    env = gym.make(env_id, **env_kwargs)
-    eval_env = Monitor(gym.make(env_id, **env_kwargs))
-    eval_env.reset(seed=seed + 10_000)
+    env = make_benchmark_env(env_id, env_kwargs, seed)
+    eval_env = make_benchmark_env(env_id, env_kwargs, seed + 10_000, monitor=True)
     model = ALGORITHMS[algo]("MlpPolicy", env, seed=seed, **kwargs)
     csv_path.parent.mkdir(parents=True, exist_ok=True)
     with csv_path.open("w", newline="") as handle:
@@ -266,7 +300,11 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
         rows = []
         # Also report runs of other labels found in the same folder (e.g. from an earlier command with --diffrep-name).
         folder = out / "runs" / env_id
-        others = sorted(path.name for path in folder.iterdir() if path.is_dir() and path.name not in algos) if folder.exists() else []
+        others = (
+            sorted(path.name for path in folder.iterdir() if path.is_dir() and path.name not in algos)
+            if folder.exists()
+            else []
+        )
         for algo in [*algos, *others]:
             runs = load_runs(out, env_id, algo)
             if not runs:
@@ -348,7 +386,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--warmup", type=int, default=300, help="throughput mode: untimed env steps first")
     parser.add_argument("--rounds", type=int, default=3, help="throughput mode: alternating rounds")
     parser.add_argument(
-        "--diffrep-kwargs", default="dict()", help="DiffRepSAC arguments over its YAML entry, e.g. \"dict(variant='neurips2024')\""
+        "--diffrep-kwargs",
+        default="dict()",
+        help="DiffRepSAC arguments over its YAML entry, e.g. \"dict(variant='neurips2024')\"",
     )
     parser.add_argument(
         "--diffrep-name", default="diffrep_sac", help="label of the DiffRepSAC runs (results folder, tables, plots)"

@@ -31,7 +31,7 @@ import rl_zoo3.train
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER, convert_offpolicy_params, sample_sac_params
 
-import sb3_diffrep.envs  # noqa: F401  (registers SlimHumanoid-v5)
+from sb3_diffrep.envs import register_robotics_envs  # importing it registers SlimHumanoid-v5 and the POMDP ids
 from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES
 from sb3_diffrep.diffrep_sac import DiffRepSAC
 
@@ -120,7 +120,8 @@ class DiffRepExperimentManager(ExperimentManager):
 
 
 def register() -> None:
-    """Register DiffRepSAC in rl_zoo3's algorithm, sampler and converter tables (idempotent)."""
+    """Register DiffRepSAC in rl_zoo3's algorithm, sampler and converter tables and the robotics envs (idempotent)."""
+    register_robotics_envs()
     rl_zoo3.ALGOS[ALGO_NAME] = DiffRepSAC
     HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_diffrep_sac_params
     HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_diffrep_sac_params  # type: ignore[assignment]

@@ -46,7 +46,9 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     names = ([] if args.no_sac else ["sac"]) + args.configs
-    models = {name: build("sac" if name == "sac" else "diffrep_sac", args.env, {} if name == "sac" else eval(name)) for name in names}
+    models = {
+        name: build("sac" if name == "sac" else "diffrep_sac", args.env, {} if name == "sac" else eval(name)) for name in names
+    }
     times: dict[str, list[float]] = {name: [] for name in names}
     for model in models.values():
         time_steps(model, 10)  # warm-up

@@ -67,9 +67,23 @@ def test_labelled_diffrep_runs_share_the_summary(tmp_path):
     common += ["--window", "150", "--out", str(tmp_path), "--threads", "1"]
     main(["--algos", "diffrep_sac", "sac", *common])
     main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", *common])
-    main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common])  # skipped: done
+    main(
+        ["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common]
+    )  # skipped: done
     summary = (tmp_path / "summary.md").read_text()
     for label in ("diffrep_sac", "sac", "bilinear"):
         assert f"| {label} | 1 |" in summary
     with pytest.raises(SystemExit):
         main(["--algos", "diffrep_sac", "sac", "--diffrep-name", "sac", *common])
+
+
+def test_pomdp_task_runs_under_the_same_wrappers(tmp_path):
+    # the POMDP entry stacks 3 frames for every algorithm; the baseline takes its task's zoo entry
+    assert zoo_entry("sac", "Hopper-MaskedVel-v5") == zoo_entry("sac", "Hopper-v5")
+    _, env_kwargs = constructor_kwargs(zoo_entry("diffrep_sac", "Hopper-MaskedVel-v5"))
+    assert env_kwargs == {"frame_stack": 3}
+    args = ["--algos", "diffrep_sac", "sac", "--envs", "Hopper-MaskedVel-v5", "--steps", "120", "--seeds", "1"]
+    main([*args, "--eval-freq", "120", "--eval-episodes", "1", "--window", "120", "--out", str(tmp_path), "--threads", "1"])
+    for algo in ("diffrep_sac", "sac"):
+        assert (tmp_path / "runs" / "Hopper-MaskedVel-v5" / algo / "seed0.done").exists()
+    assert PROFILES["pomdp"].envs.keys() == {"HalfCheetah-MaskedVel-v5", "Hopper-MaskedVel-v5"}

@@ -75,15 +75,52 @@ def test_discrete_actions_rejected():
         DiffRepSAC("MlpPolicy", "CartPole-v1")
 
 
-@pytest.mark.parametrize("env_class", [_DictObsEnv, _DiscreteObsEnv])
+class _MultiBinaryObsEnv(_DictObsEnv):
+    observation_space = spaces.MultiBinary(4)
+
+
+class _DictImageTargetEnv(_DictObsEnv):
+    observation_space = spaces.Dict({"camera": spaces.Box(0, 255, (36, 36, 1), np.uint8), "state": spaces.Box(-1, 1, (2,))})
+
+
+@pytest.mark.parametrize("env_class", [_DiscreteObsEnv, _MultiBinaryObsEnv])
 def test_unsupported_observation_spaces_rejected(env_class):
-    with pytest.raises(ValueError, match="observation"):
+    with pytest.raises(ValueError, match=r"does not support .* observation spaces.*Supported: vector Box"):
         DiffRepSAC("MlpPolicy", env_class())
 
 
+def test_dict_observations_need_multi_input_policy():
+    with pytest.raises(ValueError, match="MultiInputPolicy"):
+        DiffRepSAC("MlpPolicy", _DictObsEnv())
+
+
+@pytest.mark.parametrize(
+    "policy_kwargs, match",
+    [
+        (dict(), "diffusion target key 'camera' must be a vector Box space, got an image"),
+        (dict(diffusion_target_keys=["velocity"]), r"names \['velocity'\], which are not keys"),
+        (dict(diffusion_target_keys=[]), "at least one key"),
+    ],
+)
+def test_bad_dict_diffusion_targets(policy_kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DiffRepSAC("MultiInputPolicy", _DictImageTargetEnv(), **tiny_kwargs(policy_kwargs=policy_kwargs))
+
+
+@pytest.mark.parametrize("stacked_frames, match", [(0, "int >= 1"), (2, "does not divide"), (True, "int >= 1")])
+def test_bad_stacked_frames(stacked_frames, match):
+    with pytest.raises(ValueError, match=match):
+        DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(policy_kwargs=dict(stacked_frames=stacked_frames)))
+
+
+def test_target_keys_need_a_dict_space():
+    with pytest.raises(ValueError, match=r"diffusion_target_keys.*needs a Dict"):
+        DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(policy_kwargs=dict(diffusion_target_keys=["observation"])))
+
+
 def test_unknown_policy_alias():
-    with pytest.raises(ValueError, match="CnnPolicy"):
-        DiffRepSAC("CnnPolicy", "Pendulum-v1")
+    with pytest.raises(ValueError, match="RecurrentPolicy"):
+        DiffRepSAC("RecurrentPolicy", "Pendulum-v1")
 
 
 def test_valid_edge_values_accepted():

@@ -157,7 +157,8 @@ def test_yaml_entries_construct(tmp_path):
     mujoco_v5 = [name for name in entries if name.endswith("-v5")]
     for name in ["default", "Pendulum-v1", "MountainCarContinuous-v0", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5",
                  "Ant-v5", "Humanoid-v5", "Swimmer-v5", "Reacher-v5", "InvertedPendulum-v5",
-                 "InvertedDoublePendulum-v5", "Pusher-v5"]:  # fmt: skip
+                 "InvertedDoublePendulum-v5", "Pusher-v5", "HalfCheetah-MaskedVel-v5", "Hopper-MaskedVel-v5",
+                 "FetchReach-v4", "FetchPush-v4"]:  # fmt: skip
         assert name in entries, name
     for env_id in [name for name in entries if name != "default"]:
         manager = DiffRepExperimentManager(
@@ -169,6 +170,14 @@ def test_yaml_entries_construct(tmp_path):
         if env_id in mujoco_v5:
             assert model.variant is None and model.learning_starts == 25000, env_id
             assert model.policy.score_model == "energy" and model.target_update_interval == 2, env_id
+        if "MaskedVel" in env_id:
+            assert (
+                model.policy.stacked_frames == 3
+                and model.policy.diffusion_target.output_dim * 3 == model.observation_space.shape[0]
+            )
+        if env_id.startswith("Fetch"):
+            assert type(model.replay_buffer).__name__ == "HerReplayBuffer", env_id
+            assert model.policy.diffusion_target.keys == ["observation"], env_id
         model.env.close()
     ant = gym.make("Ant-v5", **entries["Ant-v5"]["env_kwargs"])
     assert ant.observation_space.shape == (27,)  # MBBL's Ant observation

@@ -96,3 +96,52 @@ InvertedDoublePendulum-v5:
 # not an MBBL task; no zoo SAC entry
 Pusher-v5:
   <<: *mujoco-paper
+
+# State-based POMDPs (sb3_diffrep.envs): positions only, velocities hidden (MaskVelocityWrapper), with a history of
+# the last 3 observations (the authors' image code stacks 3 frames). DiffRepSAC sees the stacked observation and
+# diffuses the newest frame of the next one (stacked_frames is set from VecFrameStack). Otherwise the MuJoCo entry.
+# The same wrappers on any task:  env_wrapper: sb3_diffrep.common.wrappers.MaskVelocityWrapper  +  frame_stack: 3
+HalfCheetah-MaskedVel-v5:
+  <<: *mujoco-paper
+  frame_stack: 3
+
+Hopper-MaskedVel-v5:
+  <<: *mujoco-paper
+  frame_stack: 3
+
+Walker2d-MaskedVel-v5:
+  <<: *mujoco-paper
+  frame_stack: 3
+
+# Goal-conditioned gymnasium-robotics tasks with HER. [zoo] the zoo's SAC/TQC FetchReach-v1 entry: VecNormalize on
+# observations, gamma 0.95, learning rate 1e-3, 1000 warm-up steps, batch 256, actor [64, 64], one critic head,
+# HER 'future' with 4 sampled goals. psi reads observation and both goals; the score model diffuses the next
+# 'observation' only (the transition does not depend on the goal, so relabelled goals keep the target valid).
+FetchReach-v4:
+  n_timesteps: 20000
+  policy: 'MultiInputPolicy'
+  buffer_size: 1000000
+  ent_coef: 'auto'
+  batch_size: 256
+  gamma: 0.95
+  learning_rate: !!float 1e-3
+  learning_starts: 1000
+  normalize: True
+  replay_buffer_class: HerReplayBuffer
+  replay_buffer_kwargs: "dict(goal_selection_strategy='future', n_sampled_goal=4)"
+  policy_kwargs: "dict(net_arch=[64, 64], n_critics=1)"
+
+# [zoo] the zoo's TQC FetchPush-v1 entry (1M steps, batch 2048, tau 0.05, actor [512, 512, 512]); two critic
+# heads on psi. On a 2-core CPU this is days of training: see docs/benchmarks.md for what was measured.
+FetchPush-v4:
+  n_timesteps: !!float 1e6
+  policy: 'MultiInputPolicy'
+  buffer_size: 1000000
+  batch_size: 2048
+  gamma: 0.95
+  learning_rate: !!float 1e-3
+  tau: 0.05
+  normalize: True
+  replay_buffer_class: HerReplayBuffer
+  replay_buffer_kwargs: "dict(goal_selection_strategy='future', n_sampled_goal=4)"
+  policy_kwargs: "dict(net_arch=[512, 512, 512], n_critics=2)"

@@ -1,6 +1,13 @@
 """Reusable Diff-SR pieces: noise schedules, score heads, losses, RFF heads and the UCB bonus (torch only)."""
 
 from sb3_diffrep.common.bonus import EllipticalBonus
+from sb3_diffrep.common.diffusion_targets import (
+    DictStateTarget,
+    DiffusionTarget,
+    LatentTarget,
+    StateTarget,
+    make_diffusion_target,
+)
 from sb3_diffrep.common.losses import denoising_score_matching_loss, orthonormality_regularizer, score_from_prediction
 from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES, NoiseSchedule, make_alpha_bar
 from sb3_diffrep.common.rff import RandomFourierFeatures, RFFHead
@@ -9,15 +16,20 @@ from sb3_diffrep.common.score_heads import BilinearScoreHead, EnergyScoreHead, N
 __all__ = [
     "NOISE_SCHEDULES",
     "BilinearScoreHead",
+    "DictStateTarget",
+    "DiffusionTarget",
     "EllipticalBonus",
     "EnergyScoreHead",
+    "LatentTarget",
     "NoiseEmbedding",
     "NoiseSchedule",
     "RFFHead",
     "RandomFourierFeatures",
     "ScoreHead",
+    "StateTarget",
     "denoising_score_matching_loss",
     "make_alpha_bar",
+    "make_diffusion_target",
     "make_score_head",
     "orthonormality_regularizer",
     "score_from_prediction",

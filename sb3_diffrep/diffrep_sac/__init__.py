@@ -1,5 +1,22 @@
 from sb3_diffrep.diffrep_sac.diffrep_sac import DiffRepSAC
-from sb3_diffrep.diffrep_sac.policies import DiffRepSACPolicy, MlpPolicy
+from sb3_diffrep.diffrep_sac.policies import (
+    CnnPolicy,
+    DiffRepCnnPolicy,
+    DiffRepMultiInputPolicy,
+    DiffRepSACPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+)
 from sb3_diffrep.diffrep_sac.variants import REFERENCE_SAC_KWARGS, VARIANTS
 
-__all__ = ["REFERENCE_SAC_KWARGS", "VARIANTS", "DiffRepSAC", "DiffRepSACPolicy", "MlpPolicy"]
+__all__ = [
+    "REFERENCE_SAC_KWARGS",
+    "VARIANTS",
+    "CnnPolicy",
+    "DiffRepCnnPolicy",
+    "DiffRepMultiInputPolicy",
+    "DiffRepSAC",
+    "DiffRepSACPolicy",
+    "MlpPolicy",
+    "MultiInputPolicy",
+]

@@ -19,6 +19,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
+from stable_baselines3.common.vec_env import VecFrameStack, unwrap_vec_wrapper
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
 
@@ -29,8 +30,10 @@ from sb3_diffrep.diffrep_sac.policies import (
     PSI_TARGET_MODES,
     DiffRepCritic,
     DiffRepRepresentation,
+    CnnPolicy,
     DiffRepSACPolicy,
     MlpPolicy,
+    MultiInputPolicy,
 )
 from sb3_diffrep.diffrep_sac.variants import resolve_variant
 
@@ -56,6 +59,7 @@ def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchO
         return {key: th.cat([first[key], second[key]]) for key in first}
     assert isinstance(second, th.Tensor)
     return th.cat([first, second])
+
 
 # Arguments that shape the policy's networks: DiffRepSAC passes them on through ``policy_kwargs``.
 _POLICY_ARGUMENTS = ("psi_target_mode", "critic_trains_psi")
@@ -95,7 +99,9 @@ class DiffRepSAC(SAC):
     Reference code: https://github.com/haotiansun14/rl-rep (Diff-SR-SAC, 2024) and
     https://github.com/typoverflow/spectral-rl2 (DiffSR-TD3, 2025).
 
-    :param policy: The policy model to use (``"MlpPolicy"`` or a ``DiffRepSACPolicy`` subclass)
+    :param policy: The policy model to use: ``"MlpPolicy"`` (vector observations), ``"CnnPolicy"`` (images),
+        ``"MultiInputPolicy"`` (``Dict`` observations, e.g. goal-conditioned with ``HerReplayBuffer``) or a
+        ``DiffRepSACPolicy`` subclass
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: Learning rate of actor, critic and temperature (float or schedule)
     :param buffer_size: Size of the replay buffer
@@ -138,6 +144,8 @@ class DiffRepSAC(SAC):
         the next-state features of the Bellman target) or ``"ema"`` (ψ̄ for all critic and actor features,
         2025 code). Default ``"online"``
     :param psi_tau: Polyak coefficient of ψ̄ (None: ``tau``)
+    :param encoder_tau: Image observations (``CnnPolicy``): Polyak coefficient of the copy of ψ's encoder that
+        computes the latent diffusion target (0.01, the authors' image code), updated with the other targets
     :param critic_trains_psi: Whether the critic loss also trains ψ (as the image code does). Default False
     :param exploration_epsilon: Probability of replacing the policy's action by a uniformly random one after
         ``learning_starts`` (0.01 in the 2024 code). Default 0
@@ -159,7 +167,11 @@ class DiffRepSAC(SAC):
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
     policy: DiffRepSACPolicy
     critic: DiffRepCritic  # type: ignore[assignment]
     critic_target: DiffRepCritic  # type: ignore[assignment]
@@ -199,6 +211,7 @@ class DiffRepSAC(SAC):
         ortho_coef: float | None = None,
         psi_target_mode: str | None = None,
         psi_tau: float | None = None,
+        encoder_tau: float = 0.01,
         critic_trains_psi: bool | None = None,
         exploration_epsilon: float | None = None,
         ucb_coef: float | None = None,
@@ -291,6 +304,7 @@ class DiffRepSAC(SAC):
         self.ortho_coef: float = settings["ortho_coef"]
         self.psi_target_mode: str = settings["psi_target_mode"]
         self.psi_tau: float = tau if settings["psi_tau"] is None else settings["psi_tau"]
+        self.encoder_tau = _check_fraction("encoder_tau", encoder_tau)
         self.critic_trains_psi: bool = settings["critic_trains_psi"]
         self.exploration_epsilon: float = settings["exploration_epsilon"]
         self.ucb_coef: float = settings["ucb_coef"]
@@ -338,6 +352,7 @@ class DiffRepSAC(SAC):
                 raise ValueError(f"ucb_update_interval must be an int >= 1, got {ucb_update_interval!r}")
 
     def _setup_model(self) -> None:
+        self._detect_frame_stack()
         super()._setup_model()
         self.noise_schedule = NoiseSchedule(
             self.noise_schedule_name, self.n_noise_levels, self.noise_scale, device=self.device
@@ -353,6 +368,19 @@ class DiffRepSAC(SAC):
                 momentum=self.ucb_momentum,
                 update_interval=self.ucb_update_interval,
             ).to(self.device)
+
+    def _detect_frame_stack(self) -> None:
+        """
+        With vector (or ``Dict``) observations stacked by ``VecFrameStack`` (the zoo's ``frame_stack``), diffuse only the
+        newest frame of the next observation: set ``policy_kwargs["stacked_frames"]`` to the stack size unless given.
+        """
+        if self.env is None or "stacked_frames" in self.policy_kwargs:
+            return
+        frame_stack = unwrap_vec_wrapper(self.env, VecFrameStack)
+        space = self.observation_space
+        vector = isinstance(space, spaces.Dict) or (isinstance(space, spaces.Box) and len(space.shape) == 1)
+        if isinstance(frame_stack, VecFrameStack) and vector:
+            self.policy_kwargs["stacked_frames"] = frame_stack.stacked_obs.n_stack
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
@@ -453,7 +481,7 @@ class DiffRepSAC(SAC):
         :return: ``{"loss": total, "score_loss": ..., "reward_loss": ... (if enabled), "psi_norm": ...}``
         """
         psi = self.representation.psi(replay_data.observations, replay_data.actions)
-        next_state = self.representation.diffusion_target(replay_data.next_observations)
+        next_state = self.policy.diffusion_target(replay_data.next_observations)
         levels = self.noise_schedule.sample_levels(next_state.shape[0])
         noisy_next_state, noise, alpha_bar = self.noise_schedule.perturb(next_state, levels)
         prediction = self.representation.score_head(psi, noisy_next_state, levels, alpha_bar)
@@ -549,6 +577,11 @@ class DiffRepSAC(SAC):
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
                 if self.psi_target is not None:
                     polyak_update(self.representation.psi.parameters(), self.psi_target.parameters(), self.psi_tau)
+                target_encoder = self.policy.target_encoder
+                if target_encoder is not None:
+                    assert self.representation.psi.features_extractor is not None
+                    encoder = self.representation.psi.features_extractor
+                    polyak_update(encoder.parameters(), target_encoder.parameters(), self.encoder_tau)
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

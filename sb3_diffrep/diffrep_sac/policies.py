@@ -7,12 +7,19 @@ from typing import Any, cast
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
-from stable_baselines3.common.preprocessing import get_action_dim, preprocess_obs
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+    create_mlp,
+)
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
+from sb3_diffrep.common.diffusion_targets import DiffusionTarget, LatentTarget, make_diffusion_target
 from sb3_diffrep.common.rff import RFF_KINDS, RFFHead
 from sb3_diffrep.common.score_heads import NOISE_EMBEDDINGS, SCORE_MODELS, ScoreHead, make_score_head
 
@@ -102,17 +109,6 @@ class DiffRepRepresentation(nn.Module):
         self.psi = psi
         self.score_head = score_head
         self.reward_head = reward_head
-
-    def diffusion_target(self, next_obs: PyTorchObs) -> th.Tensor:
-        """
-        The quantity whose conditional distribution is diffused: the preprocessed, flattened next observation s′.
-
-        :param next_obs: Next observations
-        :return: Tensor of shape ``(B, |S|)``
-        """
-        processed = preprocess_obs(next_obs, self.psi.observation_space, normalize_images=self.psi.normalize_images)
-        assert isinstance(processed, th.Tensor)
-        return processed.flatten(start_dim=1).float()
 
 
 class DiffRepCritic(BaseModel):
@@ -207,13 +203,19 @@ class DiffRepSACPolicy(SACPolicy):
     :param psi_target_mode: Which ψ the critic heads read (set by ``DiffRepSAC``): ``"online"`` (ψ everywhere),
         ``"ema_next"`` (a Polyak copy ψ̄ for the next-state features of the Bellman target), ``"ema"``
         (ψ̄ for all critic and actor features)
-    :param critic_trains_psi: Whether the critic loss also trains ψ (set by ``DiffRepSAC``)
+    :param critic_trains_psi: Whether the critic loss also trains ψ, its encoder included (set by ``DiffRepSAC``)
+    :param diffusion_target_keys: ``Dict`` observations: the keys whose next values are diffused (``None``:
+        ``["observation"]`` for goal-conditioned spaces, every key otherwise); see
+        :mod:`sb3_diffrep.common.diffusion_targets`
+    :param stacked_frames: Vector observations stacked ``L`` times along the last axis (``VecFrameStack``, zoo
+        ``frame_stack``): only the newest frame of the next observation is diffused
     """
 
     critic: DiffRepCritic  # type: ignore[assignment]
     critic_target: DiffRepCritic  # type: ignore[assignment]
     representation: DiffRepRepresentation
     psi_target: PsiNetwork | None
+    diffusion_target: DiffusionTarget
 
     def __init__(
         self,
@@ -247,11 +249,15 @@ class DiffRepSACPolicy(SACPolicy):
         reward_head: bool = False,
         psi_target_mode: str = "online",
         critic_trains_psi: bool = False,
+        diffusion_target_keys: list[str] | None = None,
+        stacked_frames: int = 1,
     ):
-        if not isinstance(observation_space, spaces.Box):
+        if not isinstance(observation_space, spaces.Box | spaces.Dict):
             raise ValueError(
-                f"DiffRepSACPolicy supports Box observation spaces (the diffusion target is the next observation), "
-                f"got {observation_space}"
+                f"DiffRepSAC does not support {type(observation_space).__name__} observation spaces "
+                f"({observation_space}): the score model needs a continuous next state to diffuse. Supported: vector "
+                f"Box (MlpPolicy), image Box (CnnPolicy) and Dict observations with vector Box entries to diffuse "
+                f"(MultiInputPolicy)"
             )
         if not isinstance(action_space, spaces.Box):
             raise ValueError(f"DiffRepSAC supports Box (continuous) action spaces only, got {action_space}")
@@ -286,6 +292,8 @@ class DiffRepSACPolicy(SACPolicy):
                 "Polyak copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
             )
         self.critic_trains_psi = bool(critic_trains_psi)
+        self.diffusion_target_keys = None if diffusion_target_keys is None else list(diffusion_target_keys)
+        self.stacked_frames = stacked_frames
         if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
             # One fused kernel per optimizer step instead of a Python loop over the parameters: 3.3 ms of a 28.5 ms
             # gradient step on HalfCheetah-v5 on one CPU thread (docs/perf-notes.md). Same update rule.
@@ -353,12 +361,24 @@ class DiffRepSACPolicy(SACPolicy):
         ).to(self.device)
 
     def make_representation(self) -> DiffRepRepresentation:
-        """:return: ψ, the score head and (optionally) the reward head"""
+        """
+        Build ψ, the score head and (optionally) the reward head, and set ``self.diffusion_target`` (what the score
+        head diffuses; it holds the Polyak copy of ψ's encoder for image observations).
+
+        :return: The representation
+        """
         psi = self.make_psi()
-        state_dim = int(spaces.flatdim(self.observation_space))
+        assert psi.features_extractor is not None
+        self.diffusion_target = make_diffusion_target(
+            self.observation_space,
+            psi.features_extractor,
+            normalize_images=self.normalize_images,
+            keys=self.diffusion_target_keys,
+            stacked_frames=self.stacked_frames,
+        ).to(self.device)
         score_head = make_score_head(
             self.score_model,
-            state_dim=state_dim,
+            state_dim=self.diffusion_target.output_dim,
             feature_dim=self.feature_dim,
             net_arch=self.score_net_arch,
             activation_fn=self.representation_activation_fn,
@@ -412,9 +432,16 @@ class DiffRepSACPolicy(SACPolicy):
                 reward_head=self.reward_head,
                 psi_target_mode=self.psi_target_mode,
                 critic_trains_psi=self.critic_trains_psi,
+                diffusion_target_keys=self.diffusion_target_keys,
+                stacked_frames=self.stacked_frames,
             )
         )
         return data
+
+    @property
+    def target_encoder(self) -> BaseFeaturesExtractor | None:
+        """The Polyak copy of ψ's image encoder that computes the latent diffusion target (``None`` if not images)."""
+        return self.diffusion_target.encoder if isinstance(self.diffusion_target, LatentTarget) else None
 
     def set_training_mode(self, mode: bool) -> None:
         # SB3 calls this up to three times per env step (collect_rollouts, predict, train); each call walks every
@@ -425,4 +452,50 @@ class DiffRepSACPolicy(SACPolicy):
         self.representation.train(mode)
 
 
+class DiffRepCnnPolicy(DiffRepSACPolicy):
+    """
+    DiffRepSAC policy for image observations (uint8 ``HxWxC`` or ``CxHxW``): the actor and ψ each get an image
+    encoder (SB3's ``NatureCNN`` by default); ψ reads its encoder's features and the action, and the score model
+    diffuses the next observation's latent from a Polyak copy of ψ's encoder. The encoder is trained by the
+    representation loss (and by the critic with ``critic_trains_psi=True``, as in the authors' image code).
+    See :class:`DiffRepSACPolicy` for the parameters.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        *args: Any,
+        features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(
+            observation_space, action_space, lr_schedule, *args, features_extractor_class=features_extractor_class, **kwargs
+        )
+
+
+class DiffRepMultiInputPolicy(DiffRepSACPolicy):
+    """
+    DiffRepSAC policy for ``Dict`` observations (SB3's ``CombinedExtractor`` by default): ψ reads every key, the
+    score model diffuses the keys in ``diffusion_target_keys`` (for goal-conditioned envs, the next ``observation``
+    only, so that HER's relabelled goals leave the target valid). See :class:`DiffRepSACPolicy` for the parameters.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        *args: Any,
+        features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(
+            observation_space, action_space, lr_schedule, *args, features_extractor_class=features_extractor_class, **kwargs
+        )
+
+
 MlpPolicy = DiffRepSACPolicy
+CnnPolicy = DiffRepCnnPolicy
+MultiInputPolicy = DiffRepMultiInputPolicy
