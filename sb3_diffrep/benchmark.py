@@ -147,19 +147,17 @@ def constructor_kwargs(entry: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
     return kwargs, env_kwargs
 
 
-def make_benchmark_env(env_id: str, env_kwargs: dict[str, Any], seed: int, monitor: bool = False) -> VecEnv:
+def make_benchmark_env(env_id: str, env_kwargs: dict[str, Any], seed: int) -> VecEnv:
     """
     :param env_id: Gymnasium id
     :param env_kwargs: ``gym.make`` keyword arguments, plus ``frame_stack`` (``VecFrameStack``) if given
     :param seed: Seed of the env
-    :param monitor: Whether to wrap the env in a ``Monitor`` (evaluation env: episode returns)
-    :return: A one-env ``VecEnv``
+    :return: A one-env ``VecEnv`` of the ``Monitor``-wrapped env
     """
     make_kwargs = {key: value for key, value in env_kwargs.items() if key != "frame_stack"}
 
     def make() -> gym.Env:
-        env = gym.make(env_id, **make_kwargs)
-        return Monitor(env) if monitor else env
+        return Monitor(gym.make(env_id, **make_kwargs))  # episode statistics for rollout/ep_* and evaluate_policy
 
     venv: VecEnv = DummyVecEnv([make])
     venv.seed(seed)
@@ -236,7 +234,7 @@ def run_one(
     kwargs["learning_starts"] = min(kwargs.get("learning_starts", 100), max(steps // 4, 1))
     kwargs["buffer_size"] = min(kwargs.get("buffer_size", 1_000_000), steps)
     env = make_benchmark_env(env_id, env_kwargs, seed)
-    eval_env = make_benchmark_env(env_id, env_kwargs, seed + 10_000, monitor=True)
+    eval_env = make_benchmark_env(env_id, env_kwargs, seed + 10_000)
     model = ALGORITHMS[algo]("MlpPolicy", env, seed=seed, **kwargs)
     csv_path.parent.mkdir(parents=True, exist_ok=True)
     with csv_path.open("w", newline="") as handle:
@@ -391,7 +389,10 @@ def main(argv: list[str] | None = None) -> None:
         help="DiffRepSAC arguments over its YAML entry, e.g. \"dict(variant='neurips2024')\"",
     )
     parser.add_argument(
-        "--diffrep-name", default="diffrep_sac", help="label of the DiffRepSAC runs (results folder, tables, plots)"
+        "--diffrep-name",
+        default="diffrep_sac",
+        help="label of the DiffRepSAC runs (results folder, tables, plots); finished runs of a label are not rerun, so "
+        "give each --diffrep-kwargs its own label",
     )
     args = parser.parse_args(argv)
     if args.threads > 0:

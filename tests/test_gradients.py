@@ -112,8 +112,7 @@ def test_frozen_actor_loss_gives_the_same_actor_gradient():
         model.actor.zero_grad(set_to_none=True)
         th.manual_seed(1)
         actions, _ = model.actor.action_log_prob(obs)
-        parameters = model._actor_loss_frozen_parameters if freeze else []
-        with _frozen(parameters):
+        with _frozen([model.critic, model.critic.psi] if freeze else []):
             q_values = th.cat(model.critic(obs, actions), dim=1)
         q_values.min(dim=1).values.mean().backward()
         return [p.grad.clone() for p in model.actor.parameters() if p.grad is not None]
@@ -138,3 +137,12 @@ def test_batched_psi_forward_matches_separate_forwards(mode):
     th.testing.assert_close(psi, model.critic.psi(data.observations, data.actions))
     th.testing.assert_close(next_psi, model.critic_target.psi(data.next_observations, next_actions))
     assert not psi.requires_grad and not next_psi.requires_grad
+
+
+def test_parameters_frozen_by_the_user_stay_frozen():
+    model = _model()
+    model.representation.psi.net[0].requires_grad_(False)  # e.g. a pretrained first layer
+    frozen = _params(model.representation.psi.net[0])
+    model.train(gradient_steps=2, batch_size=32)
+    assert not any(p.requires_grad for p in model.representation.psi.net[0].parameters())
+    assert not _changed(frozen, model.representation.psi.net[0])

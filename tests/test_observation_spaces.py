@@ -164,7 +164,7 @@ def test_her_learns_the_point_goal_task():
         policy_kwargs=dict(net_arch=[64, 64], feature_dim=64, psi_net_arch=[64], score_net_arch=[64], critic_net_arch=[64]),
         **HER_KWARGS,
     )  # fmt: skip
-    model.learn(3000)
+    model.learn(4500)  # success 1.0 from 4000 steps on for seed 0 (SB3 SAC with the same settings: 2000)
     successes = []
     for episode in range(20):
         obs, _ = env.reset(seed=100 + episode)

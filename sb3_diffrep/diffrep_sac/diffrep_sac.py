@@ -18,7 +18,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
-from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
+from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, polyak_update, update_learning_rate
 from stable_baselines3.common.vec_env import VecFrameStack, unwrap_vec_wrapper
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
@@ -41,8 +41,12 @@ SelfDiffRepSAC = TypeVar("SelfDiffRepSAC", bound="DiffRepSAC")
 
 
 @contextmanager
-def _frozen(parameters: list[th.nn.Parameter]) -> Iterator[None]:
-    """Switch off ``requires_grad`` of ``parameters`` (all trainable) inside the block, so no gradient is computed for them."""
+def _frozen(modules: list[th.nn.Module]) -> Iterator[None]:
+    """
+    Switch off ``requires_grad`` of the trainable parameters of ``modules`` inside the block (no gradient is computed
+    for them), and switch it back on afterwards for those parameters only.
+    """
+    parameters = [param for module in modules for param in module.parameters() if param.requires_grad]
     for param in parameters:
         param.requires_grad_(False)
     try:
@@ -386,10 +390,10 @@ class DiffRepSAC(SAC):
         super()._create_aliases()
         self.representation = self.policy.representation
         self.psi_target = self.policy.psi_target
-        # Trainable parameters the actor loss passes through (the critic heads and the ψ they read).
-        self._actor_loss_frozen_parameters = [
-            param for param in [*self.critic.parameters(), *self.critic.psi.parameters()] if param.requires_grad
-        ]
+        # ψ is batched over (s, a) and (s′, a′) unless it normalises over its batch (a BatchNorm in a custom extractor).
+        self._batch_psi = not any(
+            isinstance(module, th.nn.modules.batchnorm._BatchNorm) for module in self.critic.psi.modules()
+        )
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
@@ -455,13 +459,14 @@ class DiffRepSAC(SAC):
         ψ features of the critic's current pairs ``(s, a)`` and of the target's next pairs ``(s′, a′)``.
 
         When both are read from the same network without gradient (``psi_target_mode="online"``, the critic not
-        training ψ), the two batches go through ψ in one forward pass.
+        training ψ), the two batches go through ψ in one forward pass (equal to two passes up to floating-point
+        rounding; not done when ψ contains BatchNorm, whose statistics would mix the batches).
 
         :param replay_data: The minibatch
         :param next_actions: ``a′ ~ π(·|s′)``
         :return: ``(ψ(s, a), ψ_target(s′, a′))``
         """
-        if self.critic.psi is self.critic_target.psi and not self.critic_trains_psi:
+        if self.critic.psi is self.critic_target.psi and not self.critic_trains_psi and self._batch_psi:
             with th.no_grad():
                 observations = _concatenate_observations(replay_data.observations, replay_data.next_observations)
                 both = self.critic.psi(observations, th.cat([replay_data.actions, next_actions]))
@@ -562,7 +567,7 @@ class DiffRepSAC(SAC):
 
             # 3. Actor: as SAC, through Q(s, a_π(s)) = heads(ψ(s, a_π(s))); only the actor is stepped, so ψ and the
             #    heads are frozen for this backward pass (SB3's SAC computes and discards their gradients).
-            with _frozen(self._actor_loss_frozen_parameters):
+            with _frozen([self.critic, self.critic.psi]):
                 q_values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
             min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
             actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
@@ -582,6 +587,12 @@ class DiffRepSAC(SAC):
                     assert self.representation.psi.features_extractor is not None
                     encoder = self.representation.psi.features_extractor
                     polyak_update(encoder.parameters(), target_encoder.parameters(), self.encoder_tau)
+                    # running statistics of normalisation layers, if the encoder has any, are copied (as SB3 does)
+                    polyak_update(
+                        get_parameters_by_name(encoder, ["running_"]),
+                        get_parameters_by_name(target_encoder, ["running_"]),
+                        1.0,
+                    )
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
