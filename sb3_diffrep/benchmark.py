@@ -394,6 +394,13 @@ def main(argv: list[str] | None = None) -> None:
         help="label of the DiffRepSAC runs (results folder, tables, plots); finished runs of a label are not rerun, so "
         "give each --diffrep-kwargs its own label",
     )
+    parser.add_argument(
+        "--baseline-kwargs",
+        default="dict()",
+        help="arguments over the baselines' YAML entries, e.g. DiffRepSAC's SAC loop: "
+        "\"dict(ent_coef='auto_0.1', target_update_interval=2, learning_starts=25000)\"",
+    )
+    parser.add_argument("--baseline-suffix", default="", help="appended to the baselines' labels (e.g. _loop2024)")
     args = parser.parse_args(argv)
     if args.threads > 0:
         th.set_num_threads(args.threads)
@@ -419,10 +426,12 @@ def main(argv: list[str] | None = None) -> None:
     if not envs:
         parser.error("give --envs or --profile")
     algos = args.algos or list(profile.algos)
-    labels = {args.diffrep_name if algo == "diffrep_sac" else algo: algo for algo in algos}
+    labels = {args.diffrep_name if algo == "diffrep_sac" else algo + args.baseline_suffix: algo for algo in algos}
     if len(labels) < len(algos):
-        parser.error(f"--diffrep-name {args.diffrep_name!r} is also the name of an algorithm")
-    diffrep_kwargs = eval(args.diffrep_kwargs, {"dict": dict, "nn": nn, "th": th})
+        parser.error(f"--diffrep-name {args.diffrep_name!r} is also the label of a baseline")
+    namespace = {"dict": dict, "nn": nn, "th": th}
+    overrides = {"diffrep_sac": eval(args.diffrep_kwargs, namespace)}
+    baseline_overrides = eval(args.baseline_kwargs, namespace)
     seeds = range(args.seeds if args.seeds is not None else profile.seeds)
     eval_freq = args.eval_freq or profile.eval_freq
     out = Path(args.out)
@@ -442,7 +451,7 @@ def main(argv: list[str] | None = None) -> None:
                     eval_freq,
                     args.eval_episodes or profile.eval_episodes,
                     csv_path,
-                    overrides=diffrep_kwargs if algo == "diffrep_sac" else None,
+                    overrides=overrides.get(algo, baseline_overrides),
                 )
             progress.update(1)
     print(summarize(out, list(envs), list(labels), args.window or profile.window))

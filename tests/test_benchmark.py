@@ -70,8 +70,9 @@ def test_labelled_diffrep_runs_share_the_summary(tmp_path):
     main(
         ["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common]
     )  # skipped: done
+    main(["--algos", "sac", "--baseline-suffix", "_temp", "--baseline-kwargs", "dict(ent_coef='auto_0.1')", *common])
     summary = (tmp_path / "summary.md").read_text()
-    for label in ("diffrep_sac", "sac", "bilinear"):
+    for label in ("diffrep_sac", "sac", "bilinear", "sac_temp"):
         assert f"| {label} | 1 |" in summary
     with pytest.raises(SystemExit):
         main(["--algos", "diffrep_sac", "sac", "--diffrep-name", "sac", *common])

@@ -188,7 +188,7 @@ def test_fetch_reach_smoke():
     assert model.replay_buffer.size() > 0
 
 
-def test_frame_stack_is_detected_and_only_the_newest_frame_is_diffused():
+def test_frame_stack_is_detected_and_only_the_newest_frame_is_diffused(tmp_path):
     env = VecFrameStack(make_vec_env("Pendulum-v1", n_envs=1), n_stack=3)
     model = DiffRepSAC("MlpPolicy", env, seed=0, **tiny_kwargs())
     target = model.policy.diffusion_target
@@ -199,6 +199,13 @@ def test_frame_stack_is_detected_and_only_the_newest_frame_is_diffused():
     # the next stacked observation repeats the newest two frames of the current one (so they are not diffused)
     not_done = data.dones.flatten() == 0
     th.testing.assert_close(data.next_observations[not_done, :6], data.observations[not_done, 3:])
+    observations = data.observations[:4].numpy()
+    model.save(tmp_path / "stacked.zip")
+    loaded = DiffRepSAC.load(tmp_path / "stacked.zip", env=VecFrameStack(make_vec_env("Pendulum-v1", n_envs=1), n_stack=3))
+    assert loaded.policy.stacked_frames == 3
+    np.testing.assert_array_equal(
+        loaded.predict(observations, deterministic=True)[0], model.predict(observations, deterministic=True)[0]
+    )
     # an explicit value wins over the detected one
     explicit = DiffRepSAC("MlpPolicy", env, **tiny_kwargs(policy_kwargs=dict(stacked_frames=1)))
     assert explicit.policy.diffusion_target.output_dim == 9
