@@ -65,25 +65,17 @@ class Profile:
     algos: tuple[str, ...] = ("diffrep_sac", "sac", "tqc", "crossq")
 
 
+#: Seeds and evaluation of the CPU-sized profiles.
+_SHORT_PROFILE: dict[str, Any] = dict(seeds=3, eval_freq=2000, eval_episodes=5, window=4000, algos=("diffrep_sac", "sac"))
+
 PROFILES: dict[str, Profile] = {
     # Sized for a 2-core CPU (about an hour for diffrep_sac and sac; tqc/crossq add to it).
     "quick": Profile(
         envs={"Pendulum-v1": 8000, "InvertedPendulum-v5": 10_000, "Reacher-v5": 10_000, "HalfCheetah-v5": 20_000},
-        seeds=3,
-        eval_freq=2000,
-        eval_episodes=5,
-        window=4000,
-        algos=("diffrep_sac", "sac"),
+        **_SHORT_PROFILE,
     ),
     # State-based POMDPs: velocities hidden, the last 3 observations stacked (zoo_hyperparams, *-MaskedVel-v5).
-    "pomdp": Profile(
-        envs={"HalfCheetah-MaskedVel-v5": 20_000, "Hopper-MaskedVel-v5": 20_000},
-        seeds=3,
-        eval_freq=2000,
-        eval_episodes=5,
-        window=4000,
-        algos=("diffrep_sac", "sac"),
-    ),
+    "pomdp": Profile(envs={"HalfCheetah-MaskedVel-v5": 20_000, "Hopper-MaskedVel-v5": 20_000}, **_SHORT_PROFILE),
     # The paper's protocol on the Gymnasium v5 versions of its MBBL tasks (README, "With the RL zoo").
     "paper": Profile(
         envs={
@@ -121,6 +113,15 @@ def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
     raise ValueError(f"No entry for {env_id} (nor a default) in {path}")
 
 
+def evaluate_kwargs(text: str) -> dict[str, Any]:
+    """
+    :param text: A Python expression for a dict of keyword arguments, as in the zoo YAML (``"dict(net_arch=[64])"``);
+        ``dict``, ``nn`` (``torch.nn``) and ``th`` (``torch``) are in scope
+    :return: The dict
+    """
+    return eval(text, {"dict": dict, "nn": nn, "th": th})
+
+
 def constructor_kwargs(entry: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """
     Turn a zoo entry into constructor keyword arguments and env kwargs.
@@ -133,7 +134,7 @@ def constructor_kwargs(entry: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
         raise ValueError(f"The benchmark does not handle the zoo keys {sorted(unsupported)}")
     kwargs = {key: value for key, value in entry.items() if key not in _ZOO_KEYS}
     if isinstance(kwargs.get("policy_kwargs"), str):
-        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"dict": dict, "nn": nn, "th": th})
+        kwargs["policy_kwargs"] = evaluate_kwargs(kwargs["policy_kwargs"])
     for key, value in list(kwargs.items()):
         if isinstance(value, str) and value.startswith("lin_"):
             from rl_zoo3.utils import linear_schedule
@@ -406,7 +407,6 @@ def main(argv: list[str] | None = None) -> None:
         th.set_num_threads(args.threads)
 
     if args.throughput:
-        diffrep_kwargs = eval(args.diffrep_kwargs, {"dict": dict, "nn": nn, "th": th})
         print(
             throughput(
                 args.algos or list(ALGORITHMS),
@@ -414,7 +414,7 @@ def main(argv: list[str] | None = None) -> None:
                 args.steps or 300,
                 args.warmup,
                 args.rounds,
-                diffrep_kwargs,
+                evaluate_kwargs(args.diffrep_kwargs),
             )
         )
         return
@@ -429,9 +429,8 @@ def main(argv: list[str] | None = None) -> None:
     labels = {args.diffrep_name if algo == "diffrep_sac" else algo + args.baseline_suffix: algo for algo in algos}
     if len(labels) < len(algos):
         parser.error(f"--diffrep-name {args.diffrep_name!r} is also the label of a baseline")
-    namespace = {"dict": dict, "nn": nn, "th": th}
-    overrides = {"diffrep_sac": eval(args.diffrep_kwargs, namespace)}
-    baseline_overrides = eval(args.baseline_kwargs, namespace)
+    overrides = {"diffrep_sac": evaluate_kwargs(args.diffrep_kwargs)}
+    baseline_overrides = evaluate_kwargs(args.baseline_kwargs)
     seeds = range(args.seeds if args.seeds is not None else profile.seeds)
     eval_freq = args.eval_freq or profile.eval_freq
     out = Path(args.out)

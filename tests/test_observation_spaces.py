@@ -26,6 +26,13 @@ def _image_env(channel_first: bool = False) -> FakeImageEnv:
     )
 
 
+def _cnn_model(buffer_size: int = 300, **options) -> DiffRepSAC:
+    """A tiny CnnPolicy model on the synthetic image env; ``options`` are merged into :func:`tiny_kwargs`."""
+    kwargs = tiny_kwargs(**options)
+    kwargs["policy_kwargs"].update(IMAGE_POLICY_KWARGS)
+    return DiffRepSAC("CnnPolicy", _image_env(), buffer_size=buffer_size, seed=0, **kwargs)
+
+
 def _params(module):
     return [p.detach().clone() for p in module.parameters()]
 
@@ -63,15 +70,7 @@ def test_cnn_policy_trains_saves_and_loads(tmp_path, channel_first):
 
 
 def test_target_encoder_is_a_polyak_copy():
-    model = DiffRepSAC(
-        "CnnPolicy",
-        _image_env(),
-        buffer_size=300,
-        seed=0,
-        encoder_tau=0.5,
-        target_update_interval=1,
-        **tiny_kwargs(policy_kwargs=IMAGE_POLICY_KWARGS),
-    )
+    model = _cnn_model(encoder_tau=0.5, target_update_interval=1)
     model.learn(110)
     encoder, target_encoder = model.representation.psi.features_extractor, model.policy.target_encoder
     assert target_encoder is not None and target_encoder is not encoder
@@ -83,13 +82,7 @@ def test_target_encoder_is_a_polyak_copy():
 
 @pytest.mark.parametrize("critic_trains_psi", [False, True])
 def test_image_encoder_learns_from_the_representation_and_optionally_the_critic(critic_trains_psi):
-    model = DiffRepSAC(
-        "CnnPolicy",
-        _image_env(),
-        buffer_size=300,
-        seed=0,
-        **tiny_kwargs(feature_updates=0, critic_trains_psi=critic_trains_psi, policy_kwargs=IMAGE_POLICY_KWARGS),
-    )
+    model = _cnn_model(feature_updates=0, critic_trains_psi=critic_trains_psi)
     model.learn(110)
     encoder = model.representation.psi.features_extractor
     before = _params(encoder)
@@ -102,14 +95,8 @@ def test_image_encoder_learns_from_the_representation_and_optionally_the_critic(
 
 
 def test_image_replay_buffer_memory_optimization():
-    model = DiffRepSAC(
-        "CnnPolicy",
-        _image_env(),
-        buffer_size=400,
-        optimize_memory_usage=True,
-        replay_buffer_kwargs=dict(handle_timeout_termination=False),
-        seed=0,
-        **tiny_kwargs(policy_kwargs=IMAGE_POLICY_KWARGS),
+    model = _cnn_model(
+        buffer_size=400, optimize_memory_usage=True, replay_buffer_kwargs=dict(handle_timeout_termination=False)
     )
     model.learn(150)
     buffer = model.replay_buffer
