@@ -1,0 +1,45 @@
+"""
+Side-by-side benchmark of DiffRepSAC against SB3 SAC, TQC and CrossQ (``python -m sb3_diffrep.benchmark --help``).
+
+One concern per module:
+
+* :mod:`~sb3_diffrep.benchmark.profiles`: named configurations (tasks, budgets, seeds, evaluation);
+* :mod:`~sb3_diffrep.benchmark.algorithms`: the algorithms by name;
+* :mod:`~sb3_diffrep.benchmark.config`: zoo YAML entry → constructor keyword arguments and env settings;
+* :mod:`~sb3_diffrep.benchmark.envs`: the training and evaluation envs;
+* :mod:`~sb3_diffrep.benchmark.recorder`: the evaluation callback, the run CSV and its reader;
+* :mod:`~sb3_diffrep.benchmark.runner`: one (algorithm, env, seed) run;
+* :mod:`~sb3_diffrep.benchmark.stats`: statistics over seeds;
+* :mod:`~sb3_diffrep.benchmark.summary`: the markdown summary and the plots;
+* :mod:`~sb3_diffrep.benchmark.throughput`: env steps/s side by side;
+* :mod:`~sb3_diffrep.benchmark.cli`: the command line.
+"""
+
+from sb3_diffrep.benchmark.algorithms import ALGORITHMS
+from sb3_diffrep.benchmark.cli import main
+from sb3_diffrep.benchmark.config import constructor_kwargs, evaluate_kwargs, merge_kwargs, zoo_entry
+from sb3_diffrep.benchmark.envs import make_benchmark_env
+from sb3_diffrep.benchmark.profiles import PROFILES, Profile
+from sb3_diffrep.benchmark.recorder import CSV_FIELDS, load_runs
+from sb3_diffrep.benchmark.runner import run_one
+from sb3_diffrep.benchmark.stats import interquartile_mean_ci
+from sb3_diffrep.benchmark.summary import summarize
+from sb3_diffrep.benchmark.throughput import throughput
+
+__all__ = [
+    "ALGORITHMS",
+    "CSV_FIELDS",
+    "PROFILES",
+    "Profile",
+    "constructor_kwargs",
+    "evaluate_kwargs",
+    "interquartile_mean_ci",
+    "load_runs",
+    "main",
+    "make_benchmark_env",
+    "merge_kwargs",
+    "run_one",
+    "summarize",
+    "throughput",
+    "zoo_entry",
+]
