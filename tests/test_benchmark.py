@@ -88,3 +88,11 @@ def test_pomdp_task_runs_under_the_same_wrappers(tmp_path):
     for algo in ("diffrep_sac", "sac"):
         assert (tmp_path / "runs" / "Hopper-MaskedVel-v5" / algo / "seed0.done").exists()
     assert PROFILES["pomdp"].envs.keys() == {"HalfCheetah-MaskedVel-v5", "Hopper-MaskedVel-v5"}
+
+
+def test_final_step_is_evaluated_once(tmp_path):
+    # 250 steps with an evaluation every 100: evaluations at 100, 200 and the final step 250 (the "final return")
+    args = ["--algos", "sac", "--envs", "Pendulum-v1", "--steps", "250", "--seeds", "1", "--eval-freq", "100"]
+    main([*args, "--eval-episodes", "1", "--window", "100", "--out", str(tmp_path), "--threads", "1"])
+    table = np.genfromtxt(tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv", delimiter=",", names=True)
+    assert list(table["step"]) == [100, 200, 250]

@@ -17,25 +17,28 @@ CSV_FIELDS = ["step", "eval_return_mean", "eval_return_std", "wall_time_s", "env
 
 class EvalRecorder(BaseCallback):
     """
-    Deterministic evaluation every ``eval_freq`` steps, one CSV row each.
+    Deterministic evaluation every ``eval_freq`` steps and at the last step of the run (once, also when the run
+    length is not a multiple of ``eval_freq``), one CSV row each.
 
     :param eval_env: The evaluation env
     :param eval_freq: Env steps between evaluations
     :param n_episodes: Episodes per evaluation
     :param writer: A ``csv.writer``
     :param handle: The file it writes to (flushed after each row)
+    :param final_step: The run's last env step (``model.learn(final_step)``), always evaluated
     """
 
-    def __init__(self, eval_env: VecEnv, eval_freq: int, n_episodes: int, writer: Any, handle: Any) -> None:
+    def __init__(self, eval_env: VecEnv, eval_freq: int, n_episodes: int, writer: Any, handle: Any, final_step: int) -> None:
         super().__init__()
         self.eval_env, self.eval_freq, self.n_episodes = eval_env, eval_freq, n_episodes
         self.writer, self.handle = writer, handle
+        self.final_step = final_step
         self.train_time = 0.0
         self._last = time.perf_counter()
         self._start = self._last
 
     def _on_step(self) -> bool:
-        if self.num_timesteps % self.eval_freq == 0:
+        if self.num_timesteps % self.eval_freq == 0 or self.num_timesteps == self.final_step:
             now = time.perf_counter()
             self.train_time += now - self._last
             returns, _ = evaluate_policy(

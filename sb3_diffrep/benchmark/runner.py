@@ -47,5 +47,5 @@ def run_one(
     with csv_path.open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(CSV_FIELDS)
-        model.learn(steps, callback=EvalRecorder(eval_env, eval_freq, eval_episodes, writer, handle))
+        model.learn(steps, callback=EvalRecorder(eval_env, eval_freq, eval_episodes, writer, handle, final_step=steps))
     csv_path.with_suffix(".done").touch()
