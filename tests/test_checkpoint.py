@@ -7,15 +7,31 @@ import textwrap
 import warnings
 import zipfile
 
+from pathlib import Path
+
 import gymnasium as gym
+import mujoco
+import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
+from sb3_contrib import CrossQ
+from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_diffrep import DiffRepSAC
-from sb3_diffrep.checkpoint import ResumableCheckpointCallback, load_checkpoint, read_checkpoint, save_checkpoint
+from sb3_diffrep.checkpoint import (
+    ResumableCheckpointCallback,
+    capture_env_state,
+    load_checkpoint,
+    read_checkpoint,
+    restore_env_state,
+    save_checkpoint,
+)
 from tests.conftest import flatten, tiny_kwargs
+
+DATA = Path(__file__).parent / "data"
 
 _SCRIPT = textwrap.dedent("""
     import sys
@@ -156,3 +172,148 @@ def test_callback_validation():
         ResumableCheckpointCallback(0, "x")
     with pytest.raises(ValueError, match="keep_last"):
         ResumableCheckpointCallback(10, "x", keep_last=0)
+
+
+def _assert_same_parameters(model_a, model_b) -> None:
+    params_a, params_b = flatten(model_a.get_parameters()), flatten(model_b.get_parameters())
+    assert params_a.keys() == params_b.keys()
+    for key, value in params_a.items():
+        if isinstance(value, th.Tensor):
+            assert th.equal(value, params_b[key]), key
+        else:
+            assert value == params_b[key], key
+
+
+@pytest.mark.parametrize("algorithm", [SAC, CrossQ])
+def test_sb3_and_sb3_contrib_models_resume_bit_identically(tmp_path, algorithm):
+    kwargs = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[16]), seed=0)
+    model = algorithm("MlpPolicy", "Pendulum-v1", **kwargs)
+    model.learn(150, callback=ResumableCheckpointCallback(100, tmp_path, keep_last=None))
+    assert [p.name for p in tmp_path.glob("*.ckpt")] == ["checkpoint_100_steps.ckpt"]
+    resumed = load_checkpoint(tmp_path / "checkpoint_100_steps.ckpt", env="Pendulum-v1")
+    assert type(resumed) is algorithm and resumed.num_timesteps == 100 and resumed.replay_buffer.size() == 100
+    resumed.learn(50, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 150 and resumed._n_updates == model._n_updates == 100
+    _assert_same_parameters(model, resumed)
+
+
+class _CountingWrapper(gym.Wrapper):
+    """A wrapper whose state lives in plain attributes that happen to be named ``data`` and ``model``."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.data = {"steps": 0, "resets": 0}
+        self.model = np.zeros(2)  # e.g. a running reward model: (count, mean)
+
+    def reset(self, **kwargs):
+        self.data["resets"] += 1
+        return super().reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        self.data["steps"] += 1
+        self.model = np.array([self.model[0] + 1, self.model[1] + (reward - self.model[1]) / (self.model[0] + 1)])
+        return obs, reward, terminated, truncated, info
+
+
+def _counting_pendulum() -> gym.Env:
+    return _CountingWrapper(gym.make("Pendulum-v1"))
+
+
+def test_plain_attributes_named_model_and_data_are_restored(tmp_path):
+    # learning_starts > steps: random actions only, so the test checks the env state, not the training
+    model = DiffRepSAC("MlpPolicy", DummyVecEnv([_counting_pendulum]), seed=0, **tiny_kwargs(learning_starts=1000))
+    model.learn(130)
+    path = save_checkpoint(model, tmp_path / "run.ckpt")
+    loaded = load_checkpoint(path, env=DummyVecEnv([_counting_pendulum]))
+    original, restored = model.env.envs[0], loaded.env.envs[0]
+    assert restored.data == original.data == {"steps": 130, "resets": 1}
+    assert restored.data is not original.data
+    np.testing.assert_array_equal(restored.model, original.model)
+    # both runs go on alike (the episode in progress continues)
+    model.learn(100, reset_num_timesteps=False)
+    loaded.learn(100, reset_num_timesteps=False)
+    assert restored.data == original.data == {"steps": 230, "resets": 2}
+    np.testing.assert_array_equal(restored.model, original.model)
+    np.testing.assert_array_equal(restored.unwrapped.state, original.unwrapped.state)
+
+
+_SLIDER_XML = """
+<mujoco>
+  <worldbody><body><joint name="x" type="slide" axis="1 0 0"/><geom size="0.1" mass="1"/></body></worldbody>
+  <actuator><motor joint="x"/></actuator>
+</mujoco>
+"""
+
+
+class _SliderEnv(gym.Env):
+    """A MuJoCo slider whose ``MjModel``/``MjData`` live under other names, next to plain ``model``/``data``."""
+
+    def __init__(self) -> None:
+        self.observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.physics_model = mujoco.MjModel.from_xml_string(_SLIDER_XML)
+        self.physics = mujoco.MjData(self.physics_model)
+        self.mujoco = mujoco  # a module: code, not state
+        self.model = "slider-v0"
+        self.data = {"steps": 0}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        mujoco.mj_resetData(self.physics_model, self.physics)
+        self.physics.qpos[:] = self.np_random.uniform(-0.1, 0.1, 1)
+        return np.concatenate([self.physics.qpos, self.physics.qvel]), {}
+
+    def step(self, action):
+        self.physics.ctrl[:] = action
+        mujoco.mj_step(self.physics_model, self.physics)
+        self.data["steps"] += 1
+        return np.concatenate([self.physics.qpos, self.physics.qvel]), 0.0, False, False, {}
+
+
+def test_mujoco_state_is_found_by_type_and_modules_are_not_state():
+    env = DummyVecEnv([_SliderEnv])
+    env.seed(0)
+    env.reset()
+    for _ in range(7):
+        env.step(np.full((1, 1), 0.5, dtype=np.float32))
+    state = capture_env_state(env)
+    assert state["captured"] and not state["skipped"]  # the module is left out silently (FetchReach holds two)
+    layer_state = state["envs"][0][0]
+    assert {"model", "data"} <= layer_state["attributes"].keys()
+    assert not {"physics", "physics_model", "mujoco"} & layer_state["attributes"].keys()
+    assert set(layer_state["mujoco_state"]) == {"physics"}
+
+    fresh = DummyVecEnv([_SliderEnv])
+    fresh.reset()
+    restore_env_state(fresh, state)
+    original, restored = env.envs[0], fresh.envs[0]
+    assert restored.physics is not original.physics and restored.physics.model is restored.physics_model
+    assert restored.data == {"steps": 7} and restored.model == "slider-v0"
+    for name in ("time", "qpos", "qvel", "ctrl"):
+        np.testing.assert_array_equal(getattr(restored.physics, name), getattr(original.physics, name), err_msg=name)
+    action = np.full((1, 1), -0.3, dtype=np.float32)
+    np.testing.assert_array_equal(fresh.step(action)[0], env.step(action)[0])
+
+
+@pytest.mark.parametrize(
+    "env_id, name, steps, elapsed",
+    [("Pendulum-v1", "pendulum", 80, 80), ("Hopper-v5", "hopper", 60, 34)],  # Hopper: in its second episode
+)
+def test_checkpoints_of_format_1_still_load(env_id, name, steps, elapsed):
+    """
+    Files written by the single-module ``sb3_diffrep/checkpoint.py`` (commit 5e6d1b7), with ``tiny_kwargs`` and
+    8-unit networks, ``learning_starts=50``, ``buffer_size=100``, seed 0, ``learn(steps)``, ``save_checkpoint``.
+    """
+    manifest, _ = read_checkpoint(DATA / f"checkpoint_format1_{name}.ckpt")
+    assert manifest["format"] == 1 and manifest["env_captured"]
+    model = load_checkpoint(DATA / f"checkpoint_format1_{name}.ckpt", env=env_id)
+    assert isinstance(model, DiffRepSAC) and model.num_timesteps == steps and model.replay_buffer.size() == steps
+    env = model.env.envs[0]
+    # the episode in progress goes on: the env is where the saved observation says
+    assert env.get_wrapper_attr("_elapsed_steps") == elapsed
+    np.testing.assert_allclose(env.unwrapped._get_obs(), model._last_obs[0], rtol=0, atol=1e-6)
+    if env_id == "Hopper-v5":
+        assert env.unwrapped.data.time == pytest.approx(elapsed * env.unwrapped.dt)  # the MuJoCo state is restored
+    model.learn(20, reset_num_timesteps=False)
+    assert model.num_timesteps == steps + 20
