@@ -29,7 +29,7 @@ from sb3_diffrep.checkpoint import (
     restore_env_state,
     save_checkpoint,
 )
-from tests.conftest import flatten, tiny_kwargs
+from tests.helpers import flatten, tiny_kwargs
 
 DATA = Path(__file__).parent / "data"
 
@@ -39,7 +39,7 @@ _SCRIPT = textwrap.dedent("""
     th.set_num_threads(1)
     from sb3_diffrep import DiffRepSAC
     from sb3_diffrep.checkpoint import ResumableCheckpointCallback, load_checkpoint
-    from tests.conftest import tiny_kwargs
+    from tests.helpers import tiny_kwargs
 
     mode, folder, env_id = sys.argv[1:4]
     total, at, options = int(sys.argv[4]), int(sys.argv[5]), eval(sys.argv[6])

@@ -11,7 +11,7 @@ from stable_baselines3.common.vec_env import VecFrameStack
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.common.diffusion_targets import DictStateTarget, LatentTarget, StateTarget
-from tests.conftest import tiny_kwargs
+from tests.helpers import tiny_kwargs
 from tests.goal_env import PointGoalEnv
 
 IMAGE_POLICY_KWARGS = dict(features_extractor_kwargs=dict(features_dim=32))

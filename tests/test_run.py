@@ -10,7 +10,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.diffrep_sac import VARIANTS
-from tests.conftest import tiny_kwargs
+from tests.helpers import tiny_kwargs
 
 
 def test_quick_start_and_logger_keys():
