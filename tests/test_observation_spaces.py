@@ -164,15 +164,50 @@ def test_her_learns_the_point_goal_task():
     assert np.mean(successes) >= 0.6
 
 
-def test_fetch_reach_smoke():
+def _is_among(rows: th.Tensor, stored: th.Tensor) -> th.Tensor:
+    """Which of ``rows`` (``(B, k)``) are exact copies of a row of ``stored`` (``(N, k)``)."""
+    return (rows[:, None] == stored[None]).all(dim=-1).any(dim=-1)
+
+
+def test_fetch_reach_with_her_relabels_goals_and_round_trips(tmp_path):
     from sb3_diffrep.envs import register_robotics_envs
 
     register_robotics_envs()
     env = gym.make("FetchReach-v4")
     model = DiffRepSAC("MultiInputPolicy", env, seed=0, buffer_size=1000, **HER_KWARGS, **tiny_kwargs())
-    assert model.policy.diffusion_target.keys == ["observation"] and model.policy.diffusion_target.output_dim == 10
-    model.learn(150)
-    assert model.replay_buffer.size() > 0
+    target = model.policy.diffusion_target
+    assert target.keys == ["observation"] and target.output_dim == 10
+    model.learn(150)  # 3 episodes of 50 steps
+    assert model._n_updates == 50 and np.isfinite(model.logger.name_to_value["train/score_loss"])
+
+    buffer = model.replay_buffer
+    size = buffer.size()
+    stored_desired = th.as_tensor(buffer.observations["desired_goal"][:size].reshape(-1, 3))
+    stored_achieved = th.as_tensor(buffer.next_observations["achieved_goal"][:size].reshape(-1, 3))
+    data = buffer.sample(200, env=None)
+    desired = data.observations["desired_goal"]
+    # HER relabelling: with n_sampled_goal=4, 4/5 of the 200 samples carry a future achieved goal as desired goal
+    relabelled = ~_is_among(desired, stored_desired)
+    assert 120 <= relabelled.sum().item() <= 160
+    assert _is_among(desired[relabelled], stored_achieved).all()
+    assert th.equal(data.next_observations["desired_goal"], desired)
+    # the rewards are recomputed for the relabelled goals (reaching them gives successes random actions rarely get)
+    rewards = env.unwrapped.compute_reward(data.next_observations["achieved_goal"].numpy(), desired.numpy(), None)
+    np.testing.assert_array_equal(data.rewards.flatten().numpy(), rewards)
+    assert (data.rewards[relabelled] == 0).any()
+    # the diffused target is the next 'observation' entry only: it does not depend on the goals
+    goal_shifted = {key: value + 1.0 if key != "observation" else value for key, value in data.next_observations.items()}
+    th.testing.assert_close(target(data.next_observations), data.next_observations["observation"].float())
+    th.testing.assert_close(target(goal_shifted), target(data.next_observations))
+
+    obs, _ = env.reset(seed=1)
+    actions, _ = model.predict(obs, deterministic=True)
+    assert actions.shape == env.action_space.shape and env.action_space.contains(actions)
+    batch = {key: np.stack([value, value]) for key, value in obs.items()}
+    model.save(tmp_path / "fetch.zip")
+    loaded = DiffRepSAC.load(tmp_path / "fetch.zip", env=gym.make("FetchReach-v4"))
+    np.testing.assert_array_equal(loaded.predict(batch, deterministic=True)[0], model.predict(batch, deterministic=True)[0])
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], actions)
 
 
 def test_frame_stack_is_detected_and_only_the_newest_frame_is_diffused(tmp_path):

@@ -3,7 +3,9 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.distributions import StateDependentNoiseDistribution
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -67,11 +69,43 @@ def test_vec_normalize_callbacks_tensorboard_progress_bar(tmp_path):
     assert np.isfinite(mean_reward)
 
 
+class _RecordNoise(BaseCallback):
+    """Record gSDE's exploration matrix at every env step (the one the step's action was sampled with)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.matrices: list[th.Tensor] = []
+
+    def _on_step(self) -> bool:
+        self.matrices.append(self.model.actor.action_dist.exploration_mat.clone())
+        return True
+
+
 def test_use_sde():
-    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", use_sde=True, sde_sample_freq=4, seed=0, **tiny_kwargs())
-    model.learn(200)
+    model = DiffRepSAC(
+        "MlpPolicy", "Pendulum-v1", use_sde=True, sde_sample_freq=4, train_freq=8, seed=0, **tiny_kwargs(learning_starts=96)
+    )
+    assert isinstance(model.actor.action_dist, StateDependentNoiseDistribution)
+    log_std = model.actor.log_std.detach().clone()  # gSDE's parameter (without gSDE it is a layer's output)
+
+    # the same noise matrix gives the same action for the same observation, a new one another action
+    observations = np.array([model.observation_space.sample() for _ in range(3)])
     model.policy.reset_noise()
-    assert model.actor.use_sde
+    first, _ = model.predict(observations, deterministic=False)
+    np.testing.assert_array_equal(model.predict(observations, deterministic=False)[0], first)
+    assert not np.allclose(first, model.predict(observations, deterministic=True)[0])
+    model.policy.reset_noise()
+    assert not np.allclose(model.predict(observations, deterministic=False)[0], first)
+
+    # during learn: a new matrix every sde_sample_freq=4 steps (rollouts of 8 steps), kept in between
+    callback = _RecordNoise()
+    model.learn(200, callback=callback)
+    matrices = callback.matrices
+    assert len(matrices) == 200
+    for step in range(1, 200):
+        assert th.equal(matrices[step], matrices[step - 1]) == (step % 4 != 0), step
+    assert model._n_updates > 0 and np.isfinite(model.logger.name_to_value["train/actor_loss"])
+    assert not th.equal(model.actor.log_std.detach(), log_std)  # the actor's gSDE parameters are trained
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
@@ -84,7 +118,7 @@ def test_variants_run(variant):
 
 def test_variant_settings_and_overrides():
     model = DiffRepSAC("MlpPolicy", "Pendulum-v1", variant="spectral2025", _init_setup_model=True, learning_starts=10)
-    assert model.noise_schedule.n_levels == 50 and model.score_target == "epsilon" and model.reward_coef == 0.1
+    assert model.diffusion_schedule.n_levels == 50 and model.score_target == "epsilon" and model.reward_coef == 0.1
     assert model.psi_target is not None and model.critic.psi is model.psi_target
     assert model.representation.reward_head is not None
     assert model.policy.layer_norm and model.policy.rff_kind == "sincos" and model.policy.feature_dim == 512
@@ -92,7 +126,7 @@ def test_variant_settings_and_overrides():
         "MlpPolicy", "Pendulum-v1", variant="neurips2024", feature_updates=1, policy_kwargs=dict(feature_dim=32)
     )
     assert model.feature_updates == 1 and model.policy.feature_dim == 32
-    assert model.noise_schedule.name == "beta_cdf" and model.noise_scale == 0.449 and model.exploration_epsilon == 0.01
+    assert model.noise_schedule == "beta_cdf" and model.noise_scale == 0.449 and model.exploration_epsilon == 0.01
     assert model.psi_target is None and model.critic.psi is model.representation.psi is model.critic_target.psi
 
 
@@ -110,7 +144,8 @@ def test_variant_settings_and_overrides():
         dict(noise_schedule="cosine", score_target="epsilon"),
         dict(noise_schedule="vp", policy_kwargs=dict(score_model="energy", noise_embedding="sinusoidal")),
         dict(policy_kwargs=dict(rff_kind="sincos", layer_norm=True, critic_net_arch=[16, 16])),
-        dict(n_steps=3),
+        dict(temperature_loss="alpha", critic_loss_coef=1.0, policy_kwargs=dict(actor_ortho_init=True, actor_layer_norm=True)),
+        dict(policy_kwargs=dict(actor_log_std_bounds=(-5.0, 2.0), psi_input_embedding=8)),
         dict(ent_coef=0.1, target_update_interval=2),
     ],
 )
@@ -144,7 +179,7 @@ def test_exploration_epsilon_replaces_actions():
 def test_library_defaults():
     model = DiffRepSAC("MlpPolicy", "Pendulum-v1", tau=0.02, policy_kwargs=dict(feature_dim=8))
     assert (model.feature_updates, model.representation_lr, model.reward_coef) == (1, 3e-4, 0.1)
-    assert model.noise_schedule.name == "beta_cdf" and model.noise_scale == 0.449 and model.score_target == "score"
+    assert model.noise_schedule == "beta_cdf" and model.noise_scale == 0.449 and model.score_target == "score"
     assert model.psi_tau == 0.02  # follows tau unless set
     assert model.exploration_epsilon == 0.0 and model.psi_target_mode == "online" and not model.critic_trains_psi
     assert model.representation.reward_head is not None and model.check_finite
