@@ -4,7 +4,11 @@ Side-by-side benchmark of DiffRepSAC against SB3 SAC, TQC and CrossQ.
 Every algorithm runs under the same protocol: a separate evaluation env (seeded apart from the training env),
 deterministic evaluation episodes every ``--eval-freq`` env steps, the same seeds and the same env kwargs.
 DiffRepSAC takes its shipped zoo entry (``zoo_hyperparams/diffrep_sac.yml``); the baselines take rl_zoo3's own
-entry for the task (its ``-v4`` entry for a MuJoCo ``-v5`` task, since the zoo ships no v5 keys, else ``default``).
+entry for the task (the entry of the newest earlier version when the zoo has none for the id: ``-v4`` for a MuJoCo
+``-v5`` task, ``-v1`` for ``FetchReach-v4``; else ``default``). Entries are read by rl_zoo3's own preprocessing
+(``policy``, ``normalize``, ``replay_buffer_class`` such as HER, ``env_wrapper``, ``frame_stack``, action noise,
+``lin_`` schedules); the task definition (``env_kwargs``, ``frame_stack``, ``env_wrapper``) of the shipped entry
+applies to every algorithm.
 
     python -m sb3_diffrep.benchmark --algos diffrep_sac sac --envs Pendulum-v1 --steps 5000 --seeds 3 --out bench
     python -m sb3_diffrep.benchmark --profile quick --out bench          # about an hour on a 2-core CPU
@@ -12,7 +16,7 @@ entry for the task (its ``-v4`` entry for a MuJoCo ``-v5`` task, since the zoo s
     python -m sb3_diffrep.benchmark --throughput --envs HalfCheetah-v5 --steps 300
 
 Outputs under ``--out``: ``runs/<env>/<algo>/seed<k>.csv`` (step, eval return mean/std, wall time, env steps/s,
-peak memory), ``curves_<env>.png`` (mean ± std over seeds) and ``summary.md``: final return mean ± std, the
+peak memory, success rate), ``curves_<env>.png`` (mean ± std over seeds) and ``summary.md``: final return mean ± std, the
 interquartile mean with a 95% stratified-bootstrap CI (when >= 3 seeds), the paper's statistic (per seed, the mean
 of the evaluations in the last ``--window`` env steps; then mean ± std over seeds) and throughput ratios to SAC.
 Runs that finished are skipped when the command is run again; a run that was interrupted restarts from scratch.

@@ -1,26 +1,53 @@
-"""From a zoo YAML entry to constructor keyword arguments and env settings."""
+"""
+From a zoo YAML entry to constructor keyword arguments and envs, by rl_zoo3's own preprocessing.
+
+:class:`ZooEntry` is rl_zoo3's ``ExperimentManager`` used as a preprocessor: its ``_preprocess_hyperparams``
+(``lin_``/constant schedules, ``train_freq`` lists, ``normalize``, ``policy_kwargs``/``replay_buffer_class``/
+``replay_buffer_kwargs`` strings, ``monitor_kwargs``, ``env_kwargs``, ``frame_stack``, dotted ``policy`` paths,
+``env_wrapper``, ``vec_env_wrapper``, ``callback``), its ``_preprocess_action_noise`` (``noise_type``/``noise_std``)
+and its ``create_envs`` (``Monitor``, the wrappers, ``VecNormalize`` with the entry's ``gamma``, ``VecFrameStack``,
+``VecTransposeImage``) run unchanged, so an entry means in the benchmark what it means in the zoo.
+"""
 
 from __future__ import annotations
 
+import argparse
+import copy
+import os
+import re
+import warnings
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import torch as th
 import yaml
+from rl_zoo3.exp_manager import ExperimentManager
+from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from sb3_diffrep.envs import base_env_id
+from sb3_diffrep.envs import base_env_id, register_robotics_envs
 from sb3_diffrep.zoo import shipped_config_path
 
-# Zoo-only YAML keys: not constructor arguments.
-_ZOO_KEYS = {"n_timesteps", "n_envs", "policy", "env_kwargs", "frame_stack"}
-_UNSUPPORTED_ZOO_KEYS = {"normalize", "env_wrapper", "vec_env_wrapper", "callback", "noise_type", "noise_std"}
+#: Keys of the task definition: taken from the shipped ``diffrep_sac`` entry for every algorithm, where it sets them.
+TASK_KEYS = ("env_kwargs", "frame_stack", "env_wrapper")
+
+
+def _earlier_versions(env_id: str, keys: list[str]) -> list[str]:
+    """:return: Keys of the same env name with a lower version, highest first (``FetchReach-v4`` → ``FetchReach-v1``)"""
+    match = re.fullmatch(r"(.+)-v(\d+)", env_id)
+    if match is None:
+        return []
+    name, version = match.group(1), int(match.group(2))
+    versions = [int(key.rsplit("-v", 1)[1]) for key in keys if re.fullmatch(re.escape(name) + r"-v\d+", key)]
+    return [f"{name}-v{v}" for v in sorted(versions, reverse=True) if v < version]
 
 
 def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
     """
-    The hyperparameters an algorithm takes for a task: our shipped YAML for ``diffrep_sac``, rl_zoo3's YAML
-    (the ``-v4`` entry for a ``-v5`` id, then ``default``) for the baselines.
+    The hyperparameters an algorithm takes for a task: our shipped YAML for ``diffrep_sac``, rl_zoo3's YAML for the
+    others; the task's own entry, else the entry of the newest earlier version of the task (the zoo ships ``-v4``
+    MuJoCo and ``-v1`` Fetch keys only), else ``default``. A ``-MaskedVel-v5`` POMDP takes its task's entry.
 
     :param algo: Algorithm name
     :param env_id: Gymnasium id
@@ -33,11 +60,22 @@ def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
 
         path = Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
     entries = yaml.safe_load(path.read_text())
-    base_id = base_env_id(env_id)  # a -MaskedVel-v5 POMDP takes its task's hyperparameters
-    for key in dict.fromkeys((env_id, base_id, base_id.replace("-v5", "-v4"), "default")):
+    base_id = base_env_id(env_id)
+    for key in dict.fromkeys((env_id, base_id, *_earlier_versions(base_id, list(entries)), "default")):
         if key in entries:
             return dict(entries[key])
     raise ValueError(f"No entry for {env_id} (nor a default) in {path}")
+
+
+def task_entry(label_entry: dict[str, Any], env_id: str) -> dict[str, Any]:
+    """
+    :param label_entry: An algorithm's YAML entry for the task
+    :param env_id: Gymnasium id
+    :return: The entry with the task definition (:data:`TASK_KEYS`) of the shipped entry where that one sets them:
+        every algorithm sees the same observations (e.g. Ant-v5's 27-dim observation, a POMDP's frame stack)
+    """
+    shipped = zoo_entry("diffrep_sac", env_id)
+    return {**label_entry, **{key: shipped[key] for key in TASK_KEYS if key in shipped}}
 
 
 def evaluate_kwargs(text: str) -> dict[str, Any]:
@@ -47,32 +85,6 @@ def evaluate_kwargs(text: str) -> dict[str, Any]:
     :return: The dict
     """
     return eval(text, {"dict": dict, "nn": nn, "th": th})
-
-
-def constructor_kwargs(entry: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """
-    Turn a zoo entry into constructor keyword arguments and env kwargs.
-
-    :param entry: A YAML entry
-    :return: ``(kwargs, env_kwargs)``; ``env_kwargs`` also holds ``frame_stack`` when the entry stacks frames
-    """
-    unsupported = _UNSUPPORTED_ZOO_KEYS & entry.keys()
-    if unsupported:
-        raise ValueError(f"The benchmark does not handle the zoo keys {sorted(unsupported)}")
-    kwargs = {key: value for key, value in entry.items() if key not in _ZOO_KEYS}
-    if isinstance(kwargs.get("policy_kwargs"), str):
-        kwargs["policy_kwargs"] = evaluate_kwargs(kwargs["policy_kwargs"])
-    for key, value in list(kwargs.items()):
-        if isinstance(value, str) and value.startswith("lin_"):
-            from rl_zoo3.utils import linear_schedule
-
-            kwargs[key] = linear_schedule(float(value[4:]))
-    if isinstance(kwargs.get("train_freq"), list):
-        kwargs["train_freq"] = tuple(kwargs["train_freq"])
-    env_kwargs = dict(entry.get("env_kwargs") or {})
-    if entry.get("frame_stack"):
-        env_kwargs["frame_stack"] = int(entry["frame_stack"])
-    return kwargs, env_kwargs
 
 
 def merge_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -85,3 +97,71 @@ def merge_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, A
     if "policy_kwargs" in overrides:
         merged["policy_kwargs"] = {**(base.get("policy_kwargs") or {}), **overrides["policy_kwargs"]}
     return merged
+
+
+class ZooEntry(ExperimentManager):
+    """
+    A YAML entry preprocessed by rl_zoo3's ``ExperimentManager`` (see the module docstring), and the envs it defines.
+
+    What is not the zoo's: ``n_envs`` is not used (one training env for every algorithm, the benchmark's protocol);
+    the evaluation env gets the training env's ``env_kwargs`` (the zoo gives its evaluation env only the command
+    line's ``--env-kwargs``/``--eval-env-kwargs``, not the YAML's); nothing is written (no log folder, no monitor
+    files). Like the zoo, a ``vecnormalize.pkl`` found at ``<env id>/vecnormalize.pkl`` under the working directory
+    would be loaded into the envs (``_maybe_normalize`` looks next to the ``-i`` agent, here none).
+
+    :param algo: Algorithm name (the zoo's label; the class is chosen by the caller)
+    :param env_id: Gymnasium id (registered)
+    :param entry: The raw YAML entry
+    :param n_timesteps: Env steps of the run (replaces the entry's ``n_timesteps``; 0 keeps it)
+    """
+
+    def __init__(self, algo: str, env_id: str, entry: dict[str, Any], n_timesteps: int = 0) -> None:
+        if env_id not in gym.registry:
+            register_robotics_envs()  # FetchReach-v4, ... (rl_zoo3 2.9 does not import gymnasium-robotics)
+        # os.devnull as the log folder: the zoo only globs it for run ids here; nothing is created.
+        super().__init__(argparse.Namespace(), algo, env_id, os.devnull, n_timesteps=n_timesteps, eval_freq=-1, verbose=0)
+        entry = copy.deepcopy(entry)
+        entry.setdefault("n_timesteps", n_timesteps)
+        hyperparams, self.env_wrapper, self.callbacks, self.vec_env_wrapper = self._preprocess_hyperparams(entry)
+        if self.n_envs != 1:
+            warnings.warn(f"{algo} on {env_id}: the entry's n_envs={self.n_envs} is not used (one training env)")
+        self.eval_env_kwargs = self.env_kwargs
+        self.policy: str | type = hyperparams.pop("policy", "MlpPolicy")
+        #: Constructor keyword arguments, before the action noise (which needs the env: :meth:`model_kwargs`)
+        self.hyperparams = hyperparams
+
+    def make_env(self, seed: int, eval_env: bool = False) -> VecEnv:
+        """
+        :param seed: Seed of the env
+        :param eval_env: An evaluation env: ``VecNormalize`` (if any) with ``training=False, norm_reward=False``
+        :return: A one-env ``VecEnv`` as the zoo makes it
+        """
+        self.seed = seed
+        return self.create_envs(1, eval_env=eval_env, no_log=True)
+
+    def model_kwargs(self, env: VecEnv) -> dict[str, Any]:
+        """
+        :param env: The training env (its action space sizes the action noise)
+        :return: Constructor keyword arguments, with ``action_noise`` from ``noise_type``/``noise_std``
+        """
+        return self._preprocess_action_noise(dict(self.hyperparams), {}, env)
+
+    def env_definition(self) -> dict[str, Any]:
+        """:return: ``env_kwargs``, plus ``frame_stack`` when the entry stacks frames"""
+        env_kwargs = dict(self.env_kwargs)
+        if self.frame_stack:
+            env_kwargs["frame_stack"] = int(self.frame_stack)
+        return env_kwargs
+
+
+def constructor_kwargs(entry: dict[str, Any], env_id: str = "Pendulum-v1") -> tuple[dict[str, Any], dict[str, Any]]:
+    """
+    Turn a zoo entry into constructor keyword arguments and env kwargs (rl_zoo3's preprocessing, :class:`ZooEntry`).
+
+    :param entry: A YAML entry
+    :param env_id: A registered Gymnasium id for the zoo's checks (the result does not depend on it)
+    :return: ``(kwargs, env_kwargs)``: ``kwargs`` without ``policy`` and without the action noise (built with the env);
+        ``env_kwargs`` also holds ``frame_stack`` when the entry stacks frames
+    """
+    preprocessed = ZooEntry("benchmark", env_id, entry)
+    return dict(preprocessed.hyperparams), preprocessed.env_definition()

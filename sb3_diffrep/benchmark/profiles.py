@@ -3,7 +3,44 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
+
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+from sb3_diffrep.benchmark.algorithms import ALGORITHMS
+from sb3_diffrep.benchmark.config import zoo_entry
+
+
+@dataclasses.dataclass(frozen=True)
+class Label:
+    """
+    What the runs of a label train.
+
+    :param algo: Algorithm name: its YAML (our shipped one for ``diffrep_sac``, rl_zoo3's ``<algo>.yml`` otherwise,
+        see :func:`~sb3_diffrep.benchmark.config.zoo_entry`) and, unless ``algorithm`` is given, its class
+    :param entry: A function of the env id giving the raw YAML entry, instead of ``zoo_entry(algo, env_id)``
+        (a module-level function, so that the label can be sent to worker processes)
+    :param algorithm: The class, instead of ``ALGORITHMS[algo]``
+    :param overrides: Constructor arguments over the preprocessed entry (see
+        :func:`~sb3_diffrep.benchmark.config.merge_kwargs`)
+    :param description: What the label is, for the docs and the summary
+    """
+
+    algo: str
+    entry: Callable[[str], dict[str, Any]] | None = None
+    algorithm: type[OffPolicyAlgorithm] | None = None
+    overrides: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False)
+    description: str = ""
+
+    def raw_entry(self, env_id: str) -> dict[str, Any]:
+        """:return: The label's YAML entry for the task, not preprocessed"""
+        return self.entry(env_id) if self.entry is not None else zoo_entry(self.algo, env_id)
+
+    @property
+    def algorithm_class(self) -> type[OffPolicyAlgorithm]:
+        """The class trained."""
+        return self.algorithm or ALGORITHMS[self.algo]
 
 
 @dataclasses.dataclass

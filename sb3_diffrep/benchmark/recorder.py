@@ -10,15 +10,25 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
-CSV_FIELDS = ["step", "eval_return_mean", "eval_return_std", "wall_time_s", "env_steps_per_s", "peak_memory_mb"]
+CSV_FIELDS = [
+    "step",
+    "eval_return_mean",
+    "eval_return_std",
+    "wall_time_s",
+    "env_steps_per_s",
+    "peak_memory_mb",
+    "eval_success_rate",
+]
 
 
 class EvalRecorder(BaseCallback):
     """
     Deterministic evaluation every ``eval_freq`` steps and at the last step of the run (once, also when the run
-    length is not a multiple of ``eval_freq``), one CSV row each.
+    length is not a multiple of ``eval_freq``), one CSV row each. Under ``VecNormalize`` the evaluation env's
+    statistics are synced from the training env before each evaluation (as SB3's ``EvalCallback`` does). The success
+    rate is that of the ``is_success`` info at episode ends (NaN for envs that report none).
 
     :param eval_env: The evaluation env
     :param eval_freq: Env steps between evaluations
@@ -37,16 +47,34 @@ class EvalRecorder(BaseCallback):
         self._last = time.perf_counter()
         self._start = self._last
 
+    def evaluate(self) -> tuple[list[float], float]:
+        """:return: The episode returns and the success rate of one deterministic evaluation"""
+        if self.model.get_vec_normalize_env() is not None:
+            sync_envs_normalization(self.training_env, self.eval_env)
+        successes: list[bool] = []
+
+        def record_success(locals_: dict[str, Any], _globals: dict[str, Any]) -> None:
+            if locals_["done"] and locals_["info"].get("is_success") is not None:
+                successes.append(bool(locals_["info"]["is_success"]))
+
+        returns, _ = evaluate_policy(
+            self.model,
+            self.eval_env,
+            self.n_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            callback=record_success,
+        )
+        return list(returns), float(np.mean(successes)) if successes else float("nan")  # type: ignore[arg-type]
+
     def _on_step(self) -> bool:
         if self.num_timesteps % self.eval_freq == 0 or self.num_timesteps == self.final_step:
             now = time.perf_counter()
             self.train_time += now - self._last
-            returns, _ = evaluate_policy(
-                self.model, self.eval_env, self.n_episodes, deterministic=True, return_episode_rewards=True
-            )
+            returns, success_rate = self.evaluate()
             peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             row = [self.num_timesteps, float(np.mean(returns)), float(np.std(returns)), round(now - self._start, 2)]
-            row += [round(self.num_timesteps / self.train_time, 2), round(peak, 1)]
+            row += [round(self.num_timesteps / self.train_time, 2), round(peak, 1), success_rate]
             self.writer.writerow(row)
             self.handle.flush()
             self._last = time.perf_counter()

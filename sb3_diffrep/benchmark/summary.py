@@ -34,16 +34,38 @@ def _plot_curves(axis: Any, runs: list[np.ndarray], label: str) -> None:
     axis.fill_between(steps, mean - std, mean + std, alpha=0.2)
 
 
+def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
+    """Success rate by evaluation step (mean ± std over seeds), for the labels whose env reports ``is_success``."""
+    rows = {}
+    for label, runs in runs_by_label.items():
+        if "eval_success_rate" not in runs[0].dtype.names or np.all(np.isnan(runs[0]["eval_success_rate"])):
+            continue
+        length = min(len(run) for run in runs)
+        rates = np.stack([run["eval_success_rate"][:length] for run in runs])
+        rows[label] = (runs[0]["step"][:length], rates.mean(axis=0), rates.std(axis=0))
+    if not rows:
+        return []
+    steps = max((row[0] for row in rows.values()), key=len)
+    lines = ["Success rate by env step (mean ± std over seeds):", ""]
+    lines += ["| algorithm | " + " | ".join(str(int(step)) for step in steps) + " |", "|---|" + "---|" * len(steps)]
+    for label, (_, mean, std) in rows.items():
+        cells = [f"{m:.2f} ± {s:.2f}" for m, s in zip(mean, std, strict=True)] + ["–"] * (len(steps) - len(mean))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return ["", *lines]
+
+
 def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any) -> list[str]:
     """The markdown of one env (and its ``curves_<env>.png``)."""
     lines = [f"## {env_id}", "", *_TABLE_HEADER]
     speeds: dict[str, float] = {}
     figure, axis = plt.subplots(figsize=(6, 4))
     rows = []
+    runs_by_label = {}
     for algo in _labels_found(out, env_id, algos):
         runs = load_runs(out, env_id, algo)
         if not runs:
             continue
+        runs_by_label[algo] = runs
         final = np.array([run["eval_return_mean"][-1] for run in runs])
         windowed = np.array([run["eval_return_mean"][run["step"] > run["step"][-1] - window].mean() for run in runs])
         speeds[algo] = float(np.mean([run["env_steps_per_s"][-1] for run in runs]))
@@ -59,6 +81,7 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
             f"| {algo} | {n_seeds} | {final.mean():.1f} ± {final.std():.1f} | {iqm_text} | "
             f"{windowed.mean():.1f} ± {windowed.std():.1f} | {speeds[algo]:.1f} | {ratio} |"
         )
+    lines += _success_table(runs_by_label)
     axis.set(xlabel="env steps", ylabel="evaluation return", title=env_id)
     axis.legend()
     figure.savefig(out / f"curves_{env_id}.png", bbox_inches="tight", dpi=120)
