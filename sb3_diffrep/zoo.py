@@ -54,7 +54,8 @@ def shipped_config_path() -> Path:
 
 
 #: Names of the Diff-SR parameters the sampler adds to SAC's (as stored in the optuna trial).
-DIFFREP_TRIAL_PARAMS = ("feature_dim_pow", "feature_updates", "representation_lr", "noise_schedule")
+#: The Diff-SR parameters of a trial (``feature_dim_pow``: the name of ``psi_dim_pow`` in studies made by 0.1).
+DIFFREP_TRIAL_PARAMS = ("psi_dim_pow", "feature_dim_pow", "feature_updates", "representation_lr", "noise_schedule")
 
 # policy_kwargs of the YAML entry being tuned, set by DiffRepExperimentManager.objective for the sampler of the
 # same trial (a context variable: optuna's --n-jobs threads each run their own objective).
@@ -66,7 +67,7 @@ def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
     Turn an optuna trial's raw parameters into DiffRepSAC keyword arguments (also used by ``--trial-id``).
 
     The SAC part is converted by the zoo's ``convert_offpolicy_params``; the Diff-SR part sets ``feature_updates``,
-    ``representation_lr``, ``noise_schedule`` (with its reference level count) and ``policy_kwargs["feature_dim"]``.
+    ``representation_lr``, ``noise_schedule`` (with its reference level count) and ``policy_kwargs["psi_dim"]``.
 
     :param params: ``trial.params``
     :return: Constructor keyword arguments
@@ -80,8 +81,9 @@ def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
     if "noise_schedule" in params:
         hyperparams["noise_schedule"] = params["noise_schedule"]
         hyperparams["n_noise_levels"] = 1000 if params["noise_schedule"] in ("beta_cdf", "linear") else 50
-    if "feature_dim_pow" in params:
-        hyperparams["policy_kwargs"]["feature_dim"] = 2 ** params["feature_dim_pow"]
+    for name in ("psi_dim_pow", "feature_dim_pow"):
+        if name in params:
+            hyperparams["policy_kwargs"]["psi_dim"] = 2 ** params[name]
     return hyperparams
 
 
@@ -97,7 +99,7 @@ def sample_diffrep_sac_params(trial: optuna.Trial, n_actions: int, n_envs: int, 
     :return: Constructor keyword arguments
     """
     sac_hyperparams = sample_sac_params(trial, n_actions, n_envs, additional_args)  # suggests SAC's parameters
-    trial.suggest_int("feature_dim_pow", 5, 9)  # feature_dim 32 .. 512
+    trial.suggest_int("psi_dim_pow", 5, 9)  # psi_dim 32 .. 512
     trial.suggest_int("feature_updates", 1, 4)
     trial.suggest_float("representation_lr", 1e-4, 1e-2, log=True)
     trial.suggest_categorical("noise_schedule", list(NOISE_SCHEDULES))

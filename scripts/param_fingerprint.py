@@ -20,7 +20,7 @@ import torch as th
 
 from sb3_diffrep import DiffRepSAC
 
-SMALL = dict(net_arch=[64], feature_dim=32, psi_net_arch=[64], score_net_arch=[64], critic_net_arch=[64], rff_dim=32)
+SMALL = dict(net_arch=[64], psi_dim=32, psi_net_arch=[64], score_net_arch=[64], critic_net_arch=[64], rff_dim=32)
 
 #: name → (env id, DiffRepSAC keyword arguments)
 CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -51,7 +51,9 @@ def fingerprint(model: DiffRepSAC) -> str:
         for state in optimizer.state.values():
             for key, value in sorted(state.items()):
                 digest.update(key.encode())
-                digest.update(value.detach().cpu().contiguous().numpy().tobytes() if th.is_tensor(value) else repr(value).encode())
+                digest.update(
+                    value.detach().cpu().contiguous().numpy().tobytes() if th.is_tensor(value) else repr(value).encode()
+                )
     return digest.hexdigest()[:16]
 
 

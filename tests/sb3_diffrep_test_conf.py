@@ -7,7 +7,7 @@ hyperparams = {
         feature_updates=1,
         n_noise_levels=100,
         policy_kwargs=(
-            "dict(net_arch=[16], feature_dim=8, psi_net_arch=[16], score_net_arch=[16], critic_net_arch=[16], rff_dim=8)"
+            "dict(net_arch=[16], psi_dim=8, psi_net_arch=[16], score_net_arch=[16], critic_net_arch=[16], rff_dim=8)"
         ),
     )
 }

@@ -95,9 +95,9 @@ def test_factorised_score_learns_linear_gaussian(score_model, target):
     th.manual_seed(0)
     a_mat, b_mat, std, sigma = th.tensor([[0.9, 0.2], [-0.3, 0.8]]), th.tensor([[0.5], [-1.0]]), 0.3, 0.5
     schedule = NoiseSchedule("linear", 100, noise_scale=sigma)
-    feature_dim = 8
-    psi_net = th.nn.Sequential(th.nn.Linear(3, 64), th.nn.ELU(), th.nn.Linear(64, feature_dim))
-    head = make_score_head(score_model, state_dim=2, feature_dim=feature_dim, net_arch=[64, 64])
+    psi_dim = 8
+    psi_net = th.nn.Sequential(th.nn.Linear(3, 64), th.nn.ELU(), th.nn.Linear(64, psi_dim))
+    head = make_score_head(score_model, state_dim=2, psi_dim=psi_dim, net_arch=[64, 64])
     optimizer = th.optim.Adam([*psi_net.parameters(), *head.parameters()], lr=3e-3)
     for _ in range(1000):
         s, a, _, next_s = _linear_gaussian_batch(128, a_mat, b_mat, std)
@@ -125,14 +125,14 @@ def test_factorised_score_learns_linear_gaussian(score_model, target):
 def test_score_heads_shapes_and_gradient_routing():
     for score_model in ["bilinear", "energy"]:
         for embedding in ["alpha_bar", "sinusoidal"]:
-            head = make_score_head(score_model, state_dim=5, feature_dim=4, net_arch=[16], noise_embedding=embedding)
+            head = make_score_head(score_model, state_dim=5, psi_dim=4, net_arch=[16], noise_embedding=embedding)
             psi = th.randn(7, 4, requires_grad=True)
             out = head(psi, th.randn(7, 5), th.randint(0, 10, (7,)), th.rand(7, 1))
             assert out.shape == (7, 5)
             out.sum().backward()
             assert psi.grad is not None and psi.grad.abs().sum() > 0
     with pytest.raises(ValueError, match="score_model"):
-        make_score_head("mlp", state_dim=5, feature_dim=4, net_arch=[16])
+        make_score_head("mlp", state_dim=5, psi_dim=4, net_arch=[16])
 
 
 def test_rff_head():

@@ -32,7 +32,8 @@ class _Corrupting(gym.Wrapper):
 @pytest.mark.parametrize("what, value", [("observation", np.nan), ("observation", np.inf), ("reward", np.nan)])
 def test_non_finite_environment_output(what, value):
     model = DiffRepSAC("MlpPolicy", _Corrupting(what, at=150, value=value), seed=0, **tiny_kwargs())
-    with pytest.raises(ValueError, match=rf"Non-finite {what} from the environment at env step 150"):
+    name = "next observation" if what == "observation" else what  # the first value that would be stored
+    with pytest.raises(ValueError, match=rf"Non-finite {name} from the environment at env step 150 \(env index \[0\]\)"):
         model.learn(300)
     # nothing non-finite reached the buffer
     assert np.isfinite(model.replay_buffer.observations[: model.replay_buffer.pos]).all()

@@ -6,7 +6,7 @@ import pytest
 from gymnasium import spaces
 
 from sb3_diffrep import DiffRepSAC
-from tests.conftest import tiny_kwargs
+from tests.helpers import tiny_kwargs
 
 
 class _DictObsEnv(gym.Env):
@@ -49,8 +49,9 @@ class _DiscreteObsEnv(_DictObsEnv):
         (dict(critic_trains_psi=True, psi_target_mode="ema"), "critic_trains_psi"),
         (dict(exploration_epsilon=1.1), "exploration_epsilon"),
         (dict(variant="neurips2023"), "variant"),
-        (dict(policy_kwargs=dict(feature_dim=0)), "feature_dim"),
-        (dict(policy_kwargs=dict(feature_dim=-3)), "feature_dim"),
+        (dict(policy_kwargs=dict(psi_dim=0)), "psi_dim"),
+        (dict(policy_kwargs=dict(psi_dim=-3)), "psi_dim"),
+        (dict(policy_kwargs=dict(psi_input_embedding=0)), "psi_input_embedding"),
         (dict(policy_kwargs=dict(psi_net_arch=[0])), "psi_net_arch"),
         (dict(policy_kwargs=dict(score_net_arch="big")), "score_net_arch"),
         (dict(policy_kwargs=dict(critic_net_arch=[])), "critic_net_arch"),
@@ -60,7 +61,14 @@ class _DiscreteObsEnv(_DictObsEnv):
         (dict(policy_kwargs=dict(score_model="mlp")), "score_model"),
         (dict(policy_kwargs=dict(noise_embedding="fourier")), "noise_embedding"),
         (dict(policy_kwargs=dict(share_features_extractor=True)), "share_features_extractor"),
-        (dict(policy_kwargs=dict(psi_target_mode="ema")), "psi_target_mode"),
+        (dict(psi_target_mode="online", policy_kwargs=dict(psi_target_mode="ema")), "psi_target_mode.*conflicts"),
+        (dict(policy_kwargs=dict(psi_target_mode="target")), "psi_target_mode"),
+        (dict(critic_loss_coef=0.0), "critic_loss_coef"),
+        (dict(temperature_loss="alpha2"), "temperature_loss"),
+        (dict(n_steps=3), "n_steps=3.*n-step"),
+        (dict(use_sde=True, policy_kwargs=dict(actor_log_std_bounds=(-5, 2))), "actor_log_std_bounds"),
+        (dict(check_finite=1), "check_finite"),
+        (dict(encoder_tau=2.0), "encoder_tau"),
         (dict(policy_kwargs=dict(reward_head=False)), "reward_head"),
         (dict(reward_coef=0.0, policy_kwargs=dict(reward_head=True)), "reward_head"),
     ],

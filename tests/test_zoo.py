@@ -27,7 +27,7 @@ TINY_PARAMS = [
     "batch_size:32",
     "feature_updates:1",
     "n_noise_levels:100",
-    "policy_kwargs:dict(net_arch=[16],feature_dim=8,psi_net_arch=[16],score_net_arch=[16],critic_net_arch=[16],rff_dim=8)",
+    "policy_kwargs:dict(net_arch=[16],psi_dim=8,psi_net_arch=[16],score_net_arch=[16],critic_net_arch=[16],rff_dim=8)",
 ]
 
 
@@ -59,7 +59,7 @@ def test_train_continue_enjoy(in_tmp):
     config = yaml.load((run / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert dict(config)["learning_rate"] == 1e-3  # from the shipped YAML
     model = DiffRepSAC.load(run / "Pendulum-v1.zip")
-    assert model.policy.feature_dim == 8 and model.num_timesteps == 200
+    assert model.policy.psi_dim == 8 and model.num_timesteps == 200
 
     # continue training from the saved agent
     _train("-i", str(run / "Pendulum-v1.zip"))
@@ -86,12 +86,12 @@ def test_optimize_two_trials(in_tmp):
 def test_sampler_merges_yaml_policy_kwargs():
     from sb3_diffrep.zoo import _yaml_policy_kwargs
 
-    _yaml_policy_kwargs.set({"psi_net_arch": [7], "feature_dim": 999})
+    _yaml_policy_kwargs.set({"psi_net_arch": [7], "psi_dim": 999})
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     trial = study.ask()
     params = sample_diffrep_sac_params(trial, 1, 1, {"using_her_replay_buffer": False, "her_kwargs": {}})
     assert params["policy_kwargs"]["psi_net_arch"] == [7]  # kept from the YAML
-    assert params["policy_kwargs"]["feature_dim"] == 2 ** trial.params["feature_dim_pow"]  # sampled wins
+    assert params["policy_kwargs"]["psi_dim"] == 2 ** trial.params["psi_dim_pow"]  # sampled wins
     assert {"feature_updates", "representation_lr", "noise_schedule", "gamma", "batch_size"} <= params.keys()
     # the converter (used by --trial-id) gives the same arguments from the stored trial parameters
     converted = convert_diffrep_sac_params(trial.params)

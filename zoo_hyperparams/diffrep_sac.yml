@@ -1,7 +1,9 @@
 # rl-baselines3-zoo hyperparameters for DiffRepSAC (sb3_diffrep), used by
 #   python -m sb3_diffrep.zoo train --algo diffrep_sac --env <ENV_ID>
 # when no -conf/--conf-file is given. Keys other than the zoo's own (n_timesteps, policy, normalize, env_kwargs,
-# ...) go to the DiffRepSAC constructor; settings not listed take the library defaults (README, "Defaults").
+# ...) go to the DiffRepSAC constructor; settings not listed take the library defaults (README, "Reference configurations and defaults").
+# policy_kwargs net_arch sets actor and critic heads as in SAC; the entries below that give only the actor's widths
+# pin critic_net_arch=[256] (the library default), with which their results were measured.
 #
 # Sources of the non-default values:
 #   [zoo]   rl_zoo3 2.9.2 hyperparams/sac.yml, the SAC entry for the same task (its -v4 entry for MuJoCo)
@@ -39,7 +41,7 @@ MountainCarContinuous-v0:
   tau: 0.01
   learning_starts: 0
   use_sde: True
-  policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64], use_expln=True)"
+  policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64], critic_net_arch=[256], use_expln=True)"
 
 # MuJoCo: [paper] 200K steps; [rlrep] SAC loop; library-default representation.
 # buffer_size 2e5 = the whole run (identical to the reference's 1e6 for a 200K-step run, 5x less memory).
@@ -129,7 +131,7 @@ FetchReach-v4:
   normalize: True
   replay_buffer_class: HerReplayBuffer
   replay_buffer_kwargs: "dict(goal_selection_strategy='future', n_sampled_goal=4)"
-  policy_kwargs: "dict(net_arch=[64, 64], n_critics=1)"
+  policy_kwargs: "dict(net_arch=[64, 64], critic_net_arch=[256], n_critics=1)"
 
 # [zoo] the zoo's TQC FetchPush-v1 entry (1M steps, batch 2048, tau 0.05, actor [512, 512, 512]); two critic
 # heads on psi. On a 2-core CPU this is days of training: see docs/benchmarks.md for what was measured.
@@ -144,4 +146,4 @@ FetchPush-v4:
   normalize: True
   replay_buffer_class: HerReplayBuffer
   replay_buffer_kwargs: "dict(goal_selection_strategy='future', n_sampled_goal=4)"
-  policy_kwargs: "dict(net_arch=[512, 512, 512], n_critics=2)"
+  policy_kwargs: "dict(net_arch=[512, 512, 512], critic_net_arch=[256], n_critics=2)"

@@ -132,11 +132,6 @@ class NoiseSchedule:
         self.noise_scale = float(noise_scale)
         self.alpha_bar = th.as_tensor(make_alpha_bar(name, n_levels), dtype=th.float32, device=device)
 
-    def to(self, device: th.device | str) -> NoiseSchedule:
-        """Move the table to ``device`` (in place) and return ``self``."""
-        self.alpha_bar = self.alpha_bar.to(device)
-        return self
-
     def sample_levels(self, batch_size: int) -> th.Tensor:
         """
         Draw noise-level indices uniformly, ``k ∼ U{0, .., K − 1}``.

@@ -14,6 +14,7 @@ Under the EBM ``P_β(s̃′|s,a) ∝ exp(ψ(s,a)ᵀ ν(s̃′, β))``, the score
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
@@ -48,7 +49,8 @@ class NoiseEmbedding(nn.Module):
                 raise ValueError(f"noise_embedding_dim must be an even int >= 2, got {embedding_dim!r}")
             self.output_dim = embedding_dim
             half = embedding_dim // 2
-            frequencies = th.exp(-math.log(10_000.0) * th.arange(half, dtype=th.float32) / max(half - 1, 1))
+            # 10000^(−i/half), i = 0 .. half − 1, as in the 2025 code (DDPM's embedding divides by half − 1)
+            frequencies = th.exp(-math.log(10_000.0) * th.arange(half, dtype=th.float32) / half)
             self.register_buffer("frequencies", frequencies, persistent=False)
             self.mlp = nn.Sequential(
                 nn.Linear(embedding_dim, 2 * embedding_dim), nn.Mish(), nn.Linear(2 * embedding_dim, embedding_dim)
@@ -71,7 +73,7 @@ class ScoreHead(nn.Module):
     Base class: maps ``(ψ(s,a), s̃′, β)`` to the factorised score ``h = ψᵀ ζ(s̃′, β)`` of shape ``(B, |S|)``.
 
     :param state_dim: Dimension ``|S|`` of the diffusion target (the flattened next observation)
-    :param feature_dim: Dimension ``d`` of ψ
+    :param psi_dim: Dimension ``d`` of ψ
     :param net_arch: Hidden layer widths of ζ / ν
     :param activation_fn: Activation of ζ / ν (smooth activations are needed for the energy head)
     :param noise_embedding: ``"alpha_bar"`` or ``"sinusoidal"``
@@ -82,7 +84,7 @@ class ScoreHead(nn.Module):
     def __init__(
         self,
         state_dim: int,
-        feature_dim: int,
+        psi_dim: int,
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ELU,
         noise_embedding: str = "alpha_bar",
@@ -91,7 +93,7 @@ class ScoreHead(nn.Module):
     ) -> None:
         super().__init__()
         self.state_dim = state_dim
-        self.feature_dim = feature_dim
+        self.psi_dim = psi_dim
         self.noise_embedding = NoiseEmbedding(noise_embedding, noise_embedding_dim)
         self.net = nn.Sequential(
             *create_mlp(
@@ -121,11 +123,11 @@ class BilinearScoreHead(ScoreHead):
     """ζ(s̃′, β) ∈ R^{d×|S|} as a network output; ``h = bmm(ψ[B,1,d], ζ[B,d,|S|])``."""
 
     def _output_dim(self) -> int:
-        return self.feature_dim * self.state_dim
+        return self.psi_dim * self.state_dim
 
     def forward(self, psi: th.Tensor, noisy: th.Tensor, levels: th.Tensor, alpha_bar: th.Tensor) -> th.Tensor:
         zeta = self.net(th.cat([noisy, self.noise_embedding(levels, alpha_bar)], dim=-1))
-        zeta = zeta.view(-1, self.feature_dim, self.state_dim)
+        zeta = zeta.view(-1, self.psi_dim, self.state_dim)
         return th.bmm(psi.unsqueeze(1), zeta).squeeze(1)
 
 
@@ -135,7 +137,7 @@ class EnergyScoreHead(ScoreHead):
     """
 
     def _output_dim(self) -> int:
-        return self.feature_dim
+        return self.psi_dim
 
     def forward(self, psi: th.Tensor, noisy: th.Tensor, levels: th.Tensor, alpha_bar: th.Tensor) -> th.Tensor:
         create_graph = th.is_grad_enabled()
@@ -151,9 +153,12 @@ class EnergyScoreHead(ScoreHead):
 def make_score_head(score_model: str, **kwargs) -> ScoreHead:
     """
     :param score_model: ``"bilinear"`` or ``"energy"``
-    :param kwargs: Arguments of :class:`ScoreHead`
+    :param kwargs: Arguments of :class:`ScoreHead` (``feature_dim``: deprecated name of ``psi_dim``)
     :return: The score head
     """
+    if "feature_dim" in kwargs:
+        warnings.warn("make_score_head(feature_dim=...) is deprecated: use psi_dim", DeprecationWarning, stacklevel=2)
+        kwargs["psi_dim"] = kwargs.pop("feature_dim")
     if score_model == "bilinear":
         return BilinearScoreHead(**kwargs)
     if score_model == "energy":

@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import io
 import math
 import pathlib
+import warnings
 from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
-from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
@@ -24,18 +27,20 @@ from stable_baselines3.sac import SAC
 from torch.nn import functional as F
 
 from sb3_diffrep.common.bonus import EllipticalBonus
-from sb3_diffrep.common.losses import SCORE_TARGETS, denoising_score_matching_loss, orthonormality_regularizer
-from sb3_diffrep.common.noise_schedules import NoiseSchedule, make_alpha_bar
+from sb3_diffrep.common.losses import denoising_score_matching_loss, orthonormality_regularizer
+from sb3_diffrep.common.noise_schedules import NoiseSchedule
+from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.diffrep_sac.policies import (
-    PSI_TARGET_MODES,
+    CnnPolicy,
     DiffRepCritic,
     DiffRepRepresentation,
-    CnnPolicy,
     DiffRepSACPolicy,
     MlpPolicy,
     MultiInputPolicy,
+    PsiNetwork,
+    check_action_space,
 )
-from sb3_diffrep.diffrep_sac.variants import resolve_variant
+from sb3_diffrep.diffrep_sac.settings import DiffRepSettings, check_bool, check_fraction
 
 SelfDiffRepSAC = TypeVar("SelfDiffRepSAC", bound="DiffRepSAC")
 
@@ -65,27 +70,38 @@ def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchO
     return th.cat([first, second])
 
 
-# Arguments that shape the policy's networks: DiffRepSAC passes them on through ``policy_kwargs``.
-_POLICY_ARGUMENTS = ("psi_target_mode", "critic_trains_psi")
+class _FiniteCheckingBuffer:
+    """
+    Stands in for the replay buffer in SAC's ``_store_transition``: checks that what ``add`` is about to store
+    (observation, next observation — the terminal observation for an episode that ended — and reward, all
+    un-normalised as stored) is finite, then forwards the call.
 
+    :param buffer: The replay buffer
+    :param model: The model, for the env step in the error message
+    """
 
-def _check_coefficient(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a finite float >= 0 (0 disables it), got {value!r}")
-    return float(value)
+    def __init__(self, buffer: ReplayBuffer, model: DiffRepSAC) -> None:
+        self.buffer, self.model = buffer, model
 
+    def add(self, obs: Any, next_obs: Any, action: np.ndarray, reward: np.ndarray, done: np.ndarray, infos: Any) -> None:
+        observations = [("observation", obs), ("next observation", next_obs)]
+        for name, values in [*observations, ("reward", reward)]:
+            for key, array in values.items() if isinstance(values, dict) else [(None, values)]:
+                self._check(name if key is None else f"{name}[{key!r}]", np.asarray(array), done)
+        self.buffer.add(obs, next_obs, action, reward, done, infos)
 
-def _check_positive(name: str, value: Any, accepted: str = "a finite float > 0") -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (value > 0 and math.isfinite(value)):
-        raise ValueError(f"{name} must be {accepted}, got {value!r}")
-    return float(value)
-
-
-def _check_fraction(name: str, value: Any, low_open: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (0 < value <= 1 if low_open else 0 <= value <= 1):
-        interval = "(0, 1]" if low_open else "[0, 1]"
-        raise ValueError(f"{name} must be a float in {interval}, got {value!r}")
-    return float(value)
+    def _check(self, name: str, values: np.ndarray, done: np.ndarray) -> None:
+        finite = np.isfinite(values)
+        if finite.all():
+            return
+        env_indices = np.flatnonzero(~finite.reshape(finite.shape[0], -1).all(axis=1)).tolist()
+        ended = name.startswith("next") and bool(np.asarray(done)[env_indices].any())
+        terminal = " (the episode ended: infos[i]['terminal_observation'])" if ended else ""
+        raise ValueError(
+            f"Non-finite {name}{terminal} from the environment at env step {self.model.num_timesteps} (env index "
+            f"{env_indices}): {values[env_indices[0]]!r}; it was not stored in the replay buffer. Pass "
+            f"check_finite=False to store it anyway"
+        )
 
 
 class DiffRepSAC(SAC):
@@ -95,8 +111,9 @@ class DiffRepSAC(SAC):
     The critic is linear in spectral features of a representation ψ(s, a):
     ``Q_k(s,a) = w_kᵀ ELU(W_k · RFF_k(ψ(s,a))) + b_k``, and ψ is learned by denoising score matching of the next
     state with the factorised score ``ψ(s,a)ᵀ ζ(s̃′, β)``. The diffusion model is never sampled.
-    Per gradient step: ``feature_updates`` representation updates (each on a fresh minibatch), then SAC's critic,
-    actor and temperature updates on the last of those minibatches, then the target updates.
+    Per gradient step (:meth:`train`): ``feature_updates`` representation updates, each on a fresh minibatch
+    (paper Algorithm 1, line 2); then, on the last of those minibatches, SAC's temperature, critic and actor updates
+    (in SB3's order) and the target updates.
 
     Paper: Shribak, Gao, Li, Xiao, Dai, "Diffusion Spectral Representation for Reinforcement Learning",
     NeurIPS 2024, https://arxiv.org/abs/2406.16121.
@@ -119,7 +136,8 @@ class DiffRepSAC(SAC):
     :param replay_buffer_class: Replay buffer class to use (None: selected automatically)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
     :param optimize_memory_usage: Enable a memory-efficient variant of the replay buffer
-    :param n_steps: When n_step > 1, uses n-step returns (with the NStepReplayBuffer)
+    :param n_steps: Must be 1: SB3's n-step buffer replaces s′ by s_{t+n} and r by the n-step return, so the
+        score model would learn P(s_{t+n}|s, a) and the reward head n-step returns
     :param ent_coef: Entropy regularization coefficient (``"auto"``, ``"auto_<init>"`` or a float)
     :param target_update_interval: Update the target networks every ``target_update_interval`` gradient steps,
         counted over the whole run (SB3's SAC counts within one ``train()`` call)
@@ -150,7 +168,9 @@ class DiffRepSAC(SAC):
     :param psi_tau: Polyak coefficient of ψ̄ (None: ``tau``)
     :param encoder_tau: Image observations (``CnnPolicy``): Polyak coefficient of the copy of ψ's encoder that
         computes the latent diffusion target (0.01, the authors' image code), updated with the other targets
-    :param critic_trains_psi: Whether the critic loss also trains ψ (as the image code does). Default False
+    :param critic_trains_psi: Whether the critic loss also trains ψ (as the image code does). ψ keeps one optimizer,
+        the representation's (``representation_lr``), which then takes a second step per gradient step on the critic
+        loss's gradient. Default False
     :param exploration_epsilon: Probability of replacing the policy's action by a uniformly random one after
         ``learning_starts`` (0.01 in the 2024 code). Default 0
     :param ucb_coef: Scale ``c`` of the elliptical UCB bonus ``c·√(φᵀΣ⁻¹φ)`` added to the reward in the critic
@@ -158,10 +178,14 @@ class DiffRepSAC(SAC):
     :param ucb_regularization: ``λ`` of ``Σ = λI + Σφφᵀ``
     :param ucb_momentum: Rate of the running feature covariance behind ``Σ``
     :param ucb_update_interval: Recompute ``Σ⁻¹`` every this many gradient steps
-    :param check_finite: Raise a ``ValueError`` naming the quantity and the step when an observation, a reward or
-        a loss (score, reward head, critic, actor, entropy) is NaN or infinite, before it reaches an optimizer.
-        The checks use values already computed (one ``np.isfinite`` per env step, the logged losses), so they
-        cost little; ``False`` turns them off
+    :param critic_loss_coef: Scale of the critic loss ``c·Σ_k MSE(Q_k, target)``: 0.5 as in SB3 (2024 code: 1)
+    :param temperature_loss: ``"log_alpha"`` (SB3: ``−log α·(log π + H̄)``) or ``"alpha"`` (2024 code:
+        ``α·(−log π − H̄)``, whose gradient in ``log α`` is smaller by the factor α)
+    :param check_finite: Raise a ``ValueError`` naming the quantity and the step when what the replay buffer would
+        store (observation, next observation — for an episode that ended, the terminal observation — and reward,
+        un-normalised under ``VecNormalize``) or a loss (score, reward head, critic, actor, entropy) is NaN or
+        infinite, before it is stored or reaches an optimizer. The checks use values already computed (a few
+        ``np.isfinite`` per env step, the logged losses), so they cost little; ``False`` turns them off
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
     :param policy_kwargs: Additional arguments to be passed to the policy on creation (see ``DiffRepSACPolicy``)
@@ -180,6 +204,8 @@ class DiffRepSAC(SAC):
     critic: DiffRepCritic  # type: ignore[assignment]
     critic_target: DiffRepCritic  # type: ignore[assignment]
     representation: DiffRepRepresentation
+    psi_target: PsiNetwork | None
+    diffusion_schedule: NoiseSchedule
 
     def __init__(
         self,
@@ -222,6 +248,8 @@ class DiffRepSAC(SAC):
         ucb_regularization: float = 1.0,
         ucb_momentum: float = 0.01,
         ucb_update_interval: int = 10,
+        critic_loss_coef: float | None = None,
+        temperature_loss: str | None = None,
         check_finite: bool = True,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -231,142 +259,48 @@ class DiffRepSAC(SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        settings, policy_kwargs = resolve_variant(
-            variant,
-            dict(
-                feature_updates=feature_updates,
-                representation_lr=representation_lr,
-                noise_schedule=noise_schedule,
-                n_noise_levels=n_noise_levels,
-                noise_scale=noise_scale,
-                score_target=score_target,
-                reward_coef=reward_coef,
-                ortho_coef=ortho_coef,
-                psi_target_mode=psi_target_mode,
-                psi_tau=psi_tau,
-                critic_trains_psi=critic_trains_psi,
-                exploration_epsilon=exploration_epsilon,
-                ucb_coef=ucb_coef,
-            ),
-            policy_kwargs,
-        )
-        self._check_settings(settings, ucb_regularization, ucb_momentum, ucb_update_interval)
-        for name in _POLICY_ARGUMENTS:
-            if name in policy_kwargs and policy_kwargs[name] != settings[name]:
-                raise ValueError(
-                    f"policy_kwargs[{name!r}]={policy_kwargs[name]!r} conflicts with {name}={settings[name]!r}: "
-                    f"set it as a DiffRepSAC argument"
-                )
-            policy_kwargs[name] = settings[name]
-        if "reward_head" in policy_kwargs and bool(policy_kwargs["reward_head"]) != (settings["reward_coef"] > 0):
-            raise ValueError("policy_kwargs['reward_head'] is set from reward_coef (> 0 builds the head); do not pass it")
-        policy_kwargs["reward_head"] = settings["reward_coef"] > 0
+        arguments = locals()
+        explicit = {name: arguments[name] for name in _SETTING_NAMES}
+        settings, policy_kwargs = DiffRepSettings.resolve(variant, explicit, policy_kwargs)
         if env is not None:
             # Make the env here (as SB3 would) to give a clear error for unsupported action spaces.
             env = maybe_make_env(env, verbose)
-            if not isinstance(env.action_space, spaces.Box):
-                raise ValueError(f"DiffRepSAC supports Box (continuous) action spaces only, got {env.action_space}")
-
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            ent_coef=ent_coef,
-            target_update_interval=target_update_interval,
-            target_entropy=target_entropy,
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
+            check_action_space(env.action_space)
+        sac_arguments = {name: arguments[name] for name in _SAC_ARGUMENTS}
+        super().__init__(policy, env, **sac_arguments, policy_kwargs=policy_kwargs, _init_setup_model=False)
         self.variant = variant
-        self.feature_updates: int = settings["feature_updates"]
-        self.representation_lr: float | Schedule = settings["representation_lr"]
-        self.noise_schedule_name: str = settings["noise_schedule"]
-        self.n_noise_levels: int = settings["n_noise_levels"]
-        self.noise_scale: float = settings["noise_scale"]
-        self.score_target: str = settings["score_target"]
-        self.reward_coef: float = settings["reward_coef"]
-        self.ortho_coef: float = settings["ortho_coef"]
-        self.psi_target_mode: str = settings["psi_target_mode"]
-        self.psi_tau: float = tau if settings["psi_tau"] is None else settings["psi_tau"]
-        self.encoder_tau = _check_fraction("encoder_tau", encoder_tau)
-        self.critic_trains_psi: bool = settings["critic_trains_psi"]
-        self.exploration_epsilon: float = settings["exploration_epsilon"]
-        self.ucb_coef: float = settings["ucb_coef"]
-        self.ucb_regularization = ucb_regularization
-        self.ucb_momentum = ucb_momentum
-        self.ucb_update_interval = ucb_update_interval
+        self.__dict__.update({name: getattr(settings, name) for name in _SETTING_NAMES})
+        self.psi_tau: float = tau if settings.psi_tau is None else settings.psi_tau
+        self.encoder_tau = check_fraction("encoder_tau", encoder_tau)
+        # Checked by EllipticalBonus when the bonus is built (ucb_coef > 0).
+        self.ucb_regularization, self.ucb_momentum, self.ucb_update_interval = (
+            ucb_regularization,
+            ucb_momentum,
+            ucb_update_interval,
+        )
         self.ucb_bonus: EllipticalBonus | None = None
-        if not isinstance(check_finite, bool):
-            raise ValueError(f"check_finite must be a bool, got {check_finite!r}")
-        self.check_finite = check_finite
-
+        self.check_finite = check_bool("check_finite", check_finite)
         if _init_setup_model:
             self._setup_model()
 
-    @staticmethod
-    def _check_settings(
-        settings: dict[str, Any], ucb_regularization: float, ucb_momentum: float, ucb_update_interval: int
-    ) -> None:
-        """Validate the resolved Diff-SR settings, naming the offending argument."""
-        feature_updates = settings["feature_updates"]
-        if isinstance(feature_updates, bool) or not isinstance(feature_updates, int | np.integer) or feature_updates < 0:
-            raise ValueError(f"feature_updates must be an int >= 0, got {feature_updates!r}")
-        settings["feature_updates"] = int(feature_updates)
-        if not callable(settings["representation_lr"]):
-            _check_positive("representation_lr", settings["representation_lr"], "a finite float > 0 or a schedule")
-        make_alpha_bar(settings["noise_schedule"], settings["n_noise_levels"])  # raises on unknown name / bad count
-        _check_positive("noise_scale", settings["noise_scale"])
-        if settings["score_target"] not in SCORE_TARGETS:
-            raise ValueError(f"Unknown score_target {settings['score_target']!r}: expected one of {list(SCORE_TARGETS)}")
-        for name in ("reward_coef", "ortho_coef", "ucb_coef"):
-            settings[name] = _check_coefficient(name, settings[name])
-        if settings["psi_target_mode"] not in PSI_TARGET_MODES:
-            raise ValueError(
-                f"Unknown psi_target_mode {settings['psi_target_mode']!r}: expected one of {list(PSI_TARGET_MODES)}"
-            )
-        if settings["psi_tau"] is not None:
-            settings["psi_tau"] = _check_fraction("psi_tau", settings["psi_tau"])
-        if not isinstance(settings["critic_trains_psi"], bool):
-            raise ValueError(f"critic_trains_psi must be a bool, got {settings['critic_trains_psi']!r}")
-        settings["exploration_epsilon"] = _check_fraction("exploration_epsilon", settings["exploration_epsilon"])
-        if settings["ucb_coef"] > 0:
-            _check_positive("ucb_regularization", ucb_regularization)
-            _check_fraction("ucb_momentum", ucb_momentum, low_open=True)
-            if isinstance(ucb_update_interval, bool) or not isinstance(ucb_update_interval, int) or ucb_update_interval < 1:
-                raise ValueError(f"ucb_update_interval must be an int >= 1, got {ucb_update_interval!r}")
-
     def _setup_model(self) -> None:
+        # Models saved by 0.1 kept the schedule's name apart from the (unsaved) schedule object.
+        self.noise_schedule = self.__dict__.pop("noise_schedule_name", self.noise_schedule)
         self._detect_frame_stack()
         super()._setup_model()
-        self.noise_schedule = NoiseSchedule(
-            self.noise_schedule_name, self.n_noise_levels, self.noise_scale, device=self.device
-        )
+        if isinstance(self.replay_buffer, NStepReplayBuffer):
+            raise ValueError(
+                f"DiffRepSAC does not support n-step returns (n_steps={self.n_steps}, {type(self.replay_buffer).__name__}): "
+                f"SB3's n-step buffer returns s_(t+n) as the next observation and the n-step return as the reward, so the "
+                f"score model would learn P(s_(t+n)|s, a) and the reward head n-step returns. Use n_steps=1"
+            )
+        self.diffusion_schedule = NoiseSchedule(self.noise_schedule, self.n_noise_levels, self.noise_scale, device=self.device)
         self.representation_lr_schedule = FloatSchedule(self.representation_lr)
         update_learning_rate(self.representation.optimizer, self.representation_lr_schedule(1.0))
         self.ucb_bonus = None
         if self.ucb_coef > 0:
             self.ucb_bonus = EllipticalBonus(
-                self.critic.heads[0].features_dim,
+                cast(RFFHead, self.critic.q_networks[0]).features_dim,
                 coef=self.ucb_coef,
                 regularization=self.ucb_regularization,
                 momentum=self.ucb_momentum,
@@ -394,65 +328,170 @@ class DiffRepSAC(SAC):
         self._batch_psi = not any(
             isinstance(module, th.nn.modules.batchnorm._BatchNorm) for module in self.critic.psi.modules()
         )
+        # Running statistics of normalisation layers are copied to their Polyak targets (τ = 1), as SB3 does.
+        self._psi_stats = get_parameters_by_name(self.representation.psi, ["running_"])
+        self._psi_target_stats = [] if self.psi_target is None else get_parameters_by_name(self.psi_target, ["running_"])
+        target_encoder = self.policy.target_encoder
+        encoder = self.representation.psi.features_extractor
+        self._encoder_stats = [] if target_encoder is None else get_parameters_by_name(encoder, ["running_"])  # type: ignore[arg-type]
+        self._target_encoder_stats = [] if target_encoder is None else get_parameters_by_name(target_encoder, ["running_"])
 
-    def _sample_action(
-        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """SAC's action sampling, plus ``exploration_epsilon``-greedy uniform actions after ``learning_starts``."""
-        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
-        if self.exploration_epsilon > 0 and self.num_timesteps >= learning_starts:
-            explore = self.action_space.np_random.random(n_envs) < self.exploration_epsilon
-            if explore.any():
-                random_action = np.array([self.action_space.sample() for _ in range(int(explore.sum()))])
-                buffer_action = buffer_action.copy()
-                buffer_action[explore] = self.policy.scale_action(random_action)
-                action = self.policy.unscale_action(buffer_action)
-        return action, buffer_action
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """
+        ``gradient_steps`` Diff-SR gradient steps (paper Algorithm 1, lines 2–5): representation, temperature, critic,
+        actor, targets.
 
-    def _check_loss(self, name: str, value: float, gradient_step: int) -> float:
-        """Raise if a loss is not finite (when ``check_finite``); return it unchanged otherwise."""
-        if self.check_finite and not math.isfinite(value):
-            raise ValueError(
-                f"Non-finite {name} ({value}) at gradient step {self._n_updates + gradient_step} "
-                f"(env step {self.num_timesteps}); no optimizer was stepped with it. Check the observations and rewards "
-                f"(e.g. with VecNormalize or VecCheckNan), or lower the learning rates"
-            )
-        return value
+        :param gradient_steps: Number of gradient steps
+        :param batch_size: Minibatch size of every update
+        """
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+        representation_lr = self.representation_lr_schedule(self._current_progress_remaining)
+        update_learning_rate(self.representation.optimizer, representation_lr)
 
-    def _actor_action_log_prob(self, observations: th.Tensor, gradient_step: int) -> tuple[th.Tensor, th.Tensor]:
-        """``actor.action_log_prob``, turning torch's distribution-argument error into one that names the step."""
-        try:
-            return self.actor.action_log_prob(observations)
-        except ValueError as error:
-            if not self.check_finite:
-                raise
-            raise ValueError(
-                f"Non-finite actor output (the Gaussian's mean or std) at gradient step {self._n_updates + gradient_step} "
-                f"(env step {self.num_timesteps}); the actor's parameters have diverged"
-            ) from error
+        logs: dict[str, list[float]] = defaultdict(list)
+        for step in range(self._n_updates, self._n_updates + gradient_steps):
+            replay_data = self._representation_step(batch_size, logs, step)
+            if self.use_sde:
+                self.actor.reset_noise()
+            actions_pi, log_prob = self._actor_action_log_prob(replay_data.observations, step)
+            log_prob = log_prob.reshape(-1, 1)
+            ent_coef = self._entropy_coefficient_step(log_prob, logs, step)
+            self._critic_step(replay_data, ent_coef, logs, step)
+            self._actor_step(replay_data.observations, actions_pi, log_prob, ent_coef, logs, step)
+            if step % self.target_update_interval == 0:  # counted over the whole run
+                self._update_targets()
 
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/representation_lr", representation_lr)
+        for key, values in logs.items():
+            self.logger.record(f"train/{key}", float(np.mean(values)))
+
+    def _representation_step(self, batch_size: int, logs: dict[str, list[float]], step: int) -> ReplayBufferSamples:
+        """
+        ``feature_updates`` score-matching updates of ψ, ζ (and the reward head), each on a fresh minibatch.
+
+        :param batch_size: Minibatch size
+        :param logs: Where to append the losses
+        :param step: Gradient step (over the run), for error messages
+        :return: The last minibatch (a fresh one with ``feature_updates=0``), for the actor-critic updates, as in
+            the 2024 code
+        """
+        replay_data = None
+        for _ in range(self.feature_updates):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            losses = self._representation_losses(replay_data)
+            for key in ("score_loss", "reward_loss", "psi_norm"):
+                if key in losses:
+                    logs[key].append(self._check_loss(key, losses[key].item(), step))
+            self.representation.optimizer.zero_grad()
+            losses["loss"].backward()
+            self.representation.optimizer.step()
+        if replay_data is None:
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+        return replay_data
+
+    def _representation_losses(self, replay_data: ReplayBufferSamples) -> dict[str, th.Tensor]:
+        """
+        Representation objective on one minibatch: denoising score matching of the next state with the factorised
+        score ψ(s,a)ᵀζ(s̃′, β) (paper Sec. 3.2), plus the optional reward-prediction loss on ψ.
+
+        :param replay_data: A minibatch
+        :return: ``{"loss": total, "score_loss": ..., "reward_loss": ... (if enabled), "psi_norm": ...}``
+        """
+        psi = self.representation.psi(replay_data.observations, replay_data.actions)
+        next_state = self.policy.diffusion_target(replay_data.next_observations)
+        levels = self.diffusion_schedule.sample_levels(next_state.shape[0])
+        noisy_next_state, noise, alpha_bar = self.diffusion_schedule.perturb(next_state, levels)
+        prediction = self.representation.score_head(psi, noisy_next_state, levels, alpha_bar)
+        score_loss = denoising_score_matching_loss(prediction, noise, alpha_bar, self.noise_scale, self.score_target)
+        losses = {"score_loss": score_loss, "loss": score_loss, "psi_norm": psi.detach().norm(dim=-1).mean()}
+        if self.representation.reward_head is not None:
+            # r ≈ R(ψ(s,a)), an RFF head of its own on the shared ψ: pushes the reward into what ψ encodes, so that the
+            # critic's features can express it (the linear-MDP assumption r = θ_rᵀφ, with φ learned, not shared).
+            reward_loss = F.mse_loss(self.representation.reward_head(psi), replay_data.rewards)
+            losses["reward_loss"] = reward_loss
+            losses["loss"] = score_loss + self.reward_coef * reward_loss
+        return losses
+
+    def _entropy_coefficient_step(self, log_prob: th.Tensor, logs: dict[str, list[float]], step: int = 0) -> th.Tensor:
+        """
+        SAC's temperature update (before the critic, as in SB3): ``J(α) = −E[log α · (log π + H̄)]``, or the 2024
+        code's ``E[α · (−log π − H̄)]`` with ``temperature_loss="alpha"``.
+
+        :param log_prob: ``log π(a_π|s)`` of the minibatch, shape ``(B, 1)``
+        :param logs: Where to append ``ent_coef`` / ``ent_coef_loss``
+        :param step: Gradient step (over the run), for error messages
+        :return: The (detached) entropy coefficient α to use in this step
+        """
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            logs["ent_coef"].append(self.ent_coef_tensor.item())
+            return self.ent_coef_tensor
+        ent_coef = th.exp(self.log_ent_coef.detach())
+        assert isinstance(self.target_entropy, float)
+        if self.temperature_loss == "alpha":
+            ent_coef_loss = (th.exp(self.log_ent_coef) * (-log_prob - self.target_entropy).detach()).mean()
+        else:
+            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+        logs["ent_coef"].append(ent_coef.item())
+        logs["ent_coef_loss"].append(self._check_loss("ent_coef_loss", ent_coef_loss.item(), step))
+        self.ent_coef_optimizer.zero_grad()
+        ent_coef_loss.backward()
+        self.ent_coef_optimizer.step()
+        return ent_coef
+
+    def _critic_step(
+        self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor, logs: dict[str, list[float]], step: int
     ) -> None:
-        """SAC's transition storage, refusing non-finite observations and rewards (when ``check_finite``)."""
-        if self.check_finite:
-            observations = list(new_obs.values()) if isinstance(new_obs, dict) else [new_obs]
-            for name, values in [*(("observation", obs) for obs in observations), ("reward", reward)]:
-                finite = np.isfinite(values)
-                if not finite.all():
-                    env_indices = np.flatnonzero(~finite.reshape(finite.shape[0], -1).all(axis=1)).tolist()
-                    raise ValueError(
-                        f"Non-finite {name} from the environment at env step {self.num_timesteps} (env index "
-                        f"{env_indices}): {values[env_indices[0]]!r}; it was not stored in the replay buffer. "
-                        f"Pass check_finite=False to store it anyway"
-                    )
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        """
+        Critic update: ``Q_k = w_kᵀ φ_k(s,a) + b_k`` with ``φ_k = ELU(W_k RFF_k(ψ(s,a)))`` regressed on the soft Bellman
+        target with clipped double Q, ``r (+ UCB bonus) + γ(1 − d)(min_k Q̄_k(ψ̄(s′,a′)) − α log π(a′|s′))``. ψ is
+        stepped too, by its own optimizer, only with ``critic_trains_psi``.
+
+        :param replay_data: The minibatch
+        :param ent_coef: α
+        :param logs: Where to append the losses
+        :param step: Gradient step (over the run), for error messages
+        """
+        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        with th.no_grad():
+            next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, step)
+        psi, next_psi = self._critic_psi(replay_data, next_actions)
+        heads = [cast(RFFHead, q_net) for q_net in self.critic.q_networks]
+        head_outputs = [q_net.features(psi) for q_net in heads]
+        current_q_values = [q_net.output(phi) for q_net, (phi, _) in zip(heads, head_outputs, strict=True)]
+        rewards = replay_data.rewards
+        if self.ucb_bonus is not None:
+            # Optimism (paper Algorithm 1): r + c·√(φᵀ Σ⁻¹ φ), Σ = λI + Σ φφᵀ.
+            phi = head_outputs[0][0].detach()
+            self.ucb_bonus.update(phi, self.replay_buffer.size() * self.n_envs)  # type: ignore[union-attr]
+            bonus = self.ucb_bonus(phi)
+            rewards = rewards + bonus
+            logs["ucb_bonus"].append(bonus.mean().item())
+        with th.no_grad():
+            next_q_values = th.cat(self.critic_target.q_values(next_psi), dim=1)
+            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+            next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
+            target_q_values = rewards + (1 - replay_data.dones) * discounts * next_q_values
+        critic_loss = self.critic_loss_coef * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+        assert isinstance(critic_loss, th.Tensor)
+        logs["critic_loss"].append(self._check_loss("critic_loss", critic_loss.item(), step))
+        if self.ortho_coef > 0:
+            ortho_loss = sum(orthonormality_regularizer(pre) for _, pre in head_outputs)
+            assert isinstance(ortho_loss, th.Tensor)
+            logs["ortho_loss"].append(self._check_loss("ortho_loss", ortho_loss.item(), step))
+            critic_loss = critic_loss + self.ortho_coef * ortho_loss
+        self.critic.optimizer.zero_grad()
+        if self.critic_trains_psi:
+            self.representation.optimizer.zero_grad()  # grads set to None: only ψ receives one from this loss
+        critic_loss.backward()
+        self.critic.optimizer.step()
+        if self.critic_trains_psi:
+            self.representation.optimizer.step()
 
     def _critic_psi(self, replay_data: ReplayBufferSamples, next_actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -477,152 +516,103 @@ class DiffRepSAC(SAC):
             next_psi = self.critic_target.psi(replay_data.next_observations, next_actions)
         return psi, next_psi
 
-    def _representation_losses(self, replay_data: ReplayBufferSamples) -> dict[str, th.Tensor]:
+    def _actor_step(
+        self,
+        observations: PyTorchObs,
+        actions_pi: th.Tensor,
+        log_prob: th.Tensor,
+        ent_coef: th.Tensor,
+        logs: dict[str, list[float]],
+        step: int,
+    ) -> None:
         """
-        Representation objective on one minibatch: denoising score matching of the next state with the factorised
-        score ψ(s,a)ᵀζ(s̃′, β) (paper Sec. 3.2), plus the optional reward-prediction loss on ψ.
+        SAC's actor update through ``Q(s, a_π(s)) = heads(ψ(s, a_π(s)))``: the gradient reaches the action through ψ,
+        but only the actor is stepped, so ψ and the heads are frozen for this backward pass (SB3's SAC computes and
+        discards their gradients).
 
-        :param replay_data: A minibatch
-        :return: ``{"loss": total, "score_loss": ..., "reward_loss": ... (if enabled), "psi_norm": ...}``
+        :param observations: s of the minibatch
+        :param actions_pi: ``a_π ~ π(·|s)`` (with gradient)
+        :param log_prob: ``log π(a_π|s)``, shape ``(B, 1)``
+        :param ent_coef: α
+        :param logs: Where to append the loss
+        :param step: Gradient step (over the run), for error messages
         """
-        psi = self.representation.psi(replay_data.observations, replay_data.actions)
-        next_state = self.policy.diffusion_target(replay_data.next_observations)
-        levels = self.noise_schedule.sample_levels(next_state.shape[0])
-        noisy_next_state, noise, alpha_bar = self.noise_schedule.perturb(next_state, levels)
-        prediction = self.representation.score_head(psi, noisy_next_state, levels, alpha_bar)
-        score_loss = denoising_score_matching_loss(prediction, noise, alpha_bar, self.noise_scale, self.score_target)
-        losses = {"score_loss": score_loss, "loss": score_loss, "psi_norm": psi.detach().norm(dim=-1).mean()}
-        if self.representation.reward_head is not None:
-            # r ≈ θ_rᵀ φ(s,a): pushes the reward into the span of the features (linear-MDP assumption).
-            reward_loss = F.mse_loss(self.representation.reward_head(psi), replay_data.rewards)
-            losses["reward_loss"] = reward_loss
-            losses["loss"] = score_loss + self.reward_coef * reward_loss
-        return losses
+        with _frozen([self.critic, self.critic.psi]):
+            q_values_pi = th.cat(self.critic(observations, actions_pi), dim=1)
+        min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
+        actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
+        logs["actor_loss"].append(self._check_loss("actor_loss", actor_loss.item(), step))
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
 
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        self.policy.set_training_mode(True)
-        optimizers = [self.actor.optimizer, self.critic.optimizer]
-        if self.ent_coef_optimizer is not None:
-            optimizers += [self.ent_coef_optimizer]
-        self._update_learning_rate(optimizers)
-        representation_lr = self.representation_lr_schedule(self._current_progress_remaining)
-        update_learning_rate(self.representation.optimizer, representation_lr)
-
-        logs: dict[str, list[float]] = defaultdict(list)
-        for gradient_step in range(gradient_steps):
-            # 1. Representation: `feature_updates` score-matching steps on ψ, ζ (and the reward head),
-            #    each on a fresh minibatch (paper Algorithm 1, line 2).
-            replay_data = None
-            for _ in range(self.feature_updates):
-                replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-                losses = self._representation_losses(replay_data)
-                for key in ("score_loss", "reward_loss", "psi_norm"):
-                    if key in losses:
-                        logs[key].append(self._check_loss(key, losses[key].item(), gradient_step))
-                self.representation.optimizer.zero_grad()
-                losses["loss"].backward()
-                self.representation.optimizer.step()
-            # The actor-critic step uses the last representation minibatch, as the 2024 code does.
-            if replay_data is None:
-                replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
-
-            if self.use_sde:
-                self.actor.reset_noise()
-            actions_pi, log_prob = self._actor_action_log_prob(replay_data.observations, gradient_step)
-            log_prob = log_prob.reshape(-1, 1)
-            ent_coef = self._entropy_coefficient_step(log_prob, logs, gradient_step)
-
-            # 2. Critic: Q_k = w_kᵀ φ_k(s,a) + b_k with φ_k = ELU(W_k RFF_k(ψ(s,a))), soft Bellman target with
-            #    clipped double Q. ψ is not trained by this loss unless `critic_trains_psi`.
-            with th.no_grad():
-                next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, gradient_step)
-            psi, next_psi = self._critic_psi(replay_data, next_actions)
-            head_outputs = [q_net.features(psi) for q_net in self.critic.heads]
-            current_q_values = [q_net.output(phi) for q_net, (phi, _) in zip(self.critic.heads, head_outputs, strict=True)]
-            rewards = replay_data.rewards
-            if self.ucb_bonus is not None:
-                # Optimism (paper Algorithm 1): r + c·√(φᵀ Σ⁻¹ φ), Σ = λI + Σ φφᵀ.
-                phi = head_outputs[0][0].detach()
-                self.ucb_bonus.update(phi, self.replay_buffer.size() * self.n_envs)  # type: ignore[union-attr]
-                bonus = self.ucb_bonus(phi)
-                rewards = rewards + bonus
-                logs["ucb_bonus"].append(bonus.mean().item())
-            with th.no_grad():
-                next_q_values = th.cat(self.critic_target.q_values(next_psi), dim=1)
-                next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
-                next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
-                target_q_values = rewards + (1 - replay_data.dones) * discounts * next_q_values
-            critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
-            assert isinstance(critic_loss, th.Tensor)
-            logs["critic_loss"].append(self._check_loss("critic_loss", critic_loss.item(), gradient_step))
-            if self.ortho_coef > 0:
-                ortho_loss = sum(orthonormality_regularizer(pre) for _, pre in head_outputs)
-                assert isinstance(ortho_loss, th.Tensor)
-                logs["ortho_loss"].append(self._check_loss("ortho_loss", ortho_loss.item(), gradient_step))
-                critic_loss = critic_loss + self.ortho_coef * ortho_loss
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
-
-            # 3. Actor: as SAC, through Q(s, a_π(s)) = heads(ψ(s, a_π(s))); only the actor is stepped, so ψ and the
-            #    heads are frozen for this backward pass (SB3's SAC computes and discards their gradients).
-            with _frozen([self.critic, self.critic.psi]):
-                q_values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
-            min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
-            actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
-            logs["actor_loss"].append(self._check_loss("actor_loss", actor_loss.item(), gradient_step))
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor.optimizer.step()
-
-            # 4. Targets: critic heads (and ψ̄), counted over the whole run.
-            if (self._n_updates + gradient_step) % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-                if self.psi_target is not None:
-                    polyak_update(self.representation.psi.parameters(), self.psi_target.parameters(), self.psi_tau)
-                target_encoder = self.policy.target_encoder
-                if target_encoder is not None:
-                    assert self.representation.psi.features_extractor is not None
-                    encoder = self.representation.psi.features_extractor
-                    polyak_update(encoder.parameters(), target_encoder.parameters(), self.encoder_tau)
-                    # running statistics of normalisation layers, if the encoder has any, are copied (as SB3 does)
-                    polyak_update(
-                        get_parameters_by_name(encoder, ["running_"]),
-                        get_parameters_by_name(target_encoder, ["running_"]),
-                        1.0,
-                    )
-
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/representation_lr", representation_lr)
-        for key, values in logs.items():
-            self.logger.record(f"train/{key}", float(np.mean(values)))
-
-    def _entropy_coefficient_step(
-        self, log_prob: th.Tensor, logs: dict[str, list[float]], gradient_step: int = 0
-    ) -> th.Tensor:
+    def _update_targets(self) -> None:
         """
-        SAC's temperature update (before the critic, as in SB3): ``J(α) = −E[log α · (log π + H̄)]``.
-
-        :param log_prob: ``log π(a_π|s)`` of the minibatch, shape ``(B, 1)``
-        :param logs: Where to append ``ent_coef`` / ``ent_coef_loss``
-        :param gradient_step: Index of the gradient step in this ``train()`` call (for error messages)
-        :return: The (detached) entropy coefficient α to use in this step
+        Polyak updates: the critic heads' target (``tau``), ψ̄ (``psi_tau``), the image encoder's copy behind the
+        latent diffusion target (``encoder_tau``); running statistics of normalisation layers are copied (τ = 1).
         """
-        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
-            logs["ent_coef"].append(self.ent_coef_tensor.item())
-            return self.ent_coef_tensor
-        ent_coef = th.exp(self.log_ent_coef.detach())
-        assert isinstance(self.target_entropy, float)
-        ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-        logs["ent_coef"].append(ent_coef.item())
-        logs["ent_coef_loss"].append(self._check_loss("ent_coef_loss", ent_coef_loss.item(), gradient_step))
-        self.ent_coef_optimizer.zero_grad()
-        ent_coef_loss.backward()
-        self.ent_coef_optimizer.step()
-        return ent_coef
+        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+        polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        if self.psi_target is not None:
+            polyak_update(self.representation.psi.parameters(), self.psi_target.parameters(), self.psi_tau)
+            polyak_update(self._psi_stats, self._psi_target_stats, 1.0)
+        target_encoder = self.policy.target_encoder
+        if target_encoder is not None:
+            assert self.representation.psi.features_extractor is not None
+            polyak_update(
+                self.representation.psi.features_extractor.parameters(), target_encoder.parameters(), self.encoder_tau
+            )
+            polyak_update(self._encoder_stats, self._target_encoder_stats, 1.0)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """SAC's action sampling, plus ``exploration_epsilon``-greedy uniform actions after ``learning_starts``."""
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        if self.exploration_epsilon > 0 and self.num_timesteps >= learning_starts:
+            explore = self.action_space.np_random.random(n_envs) < self.exploration_epsilon
+            if explore.any():
+                random_action = np.array([self.action_space.sample() for _ in range(int(explore.sum()))])
+                buffer_action = buffer_action.copy()
+                buffer_action[explore] = self.policy.scale_action(random_action)
+                action = self.policy.unscale_action(buffer_action)
+        return action, buffer_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """SAC's transition storage; with ``check_finite``, what the buffer would store is checked first."""
+        if self.check_finite:
+            replay_buffer = _FiniteCheckingBuffer(replay_buffer, self)  # type: ignore[assignment]
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    def _check_loss(self, name: str, value: float, step: int) -> float:
+        """Raise if a loss is not finite (when ``check_finite``); return it unchanged otherwise."""
+        if self.check_finite and not math.isfinite(value):
+            raise ValueError(
+                f"Non-finite {name} ({value}) at gradient step {step} (env step {self.num_timesteps}); no optimizer was "
+                f"stepped with it. Check the observations and rewards (e.g. with VecNormalize or VecCheckNan), or lower "
+                f"the learning rates"
+            )
+        return value
+
+    def _actor_action_log_prob(self, observations: PyTorchObs, step: int) -> tuple[th.Tensor, th.Tensor]:
+        """``actor.action_log_prob``, turning torch's distribution-argument error into one that names the step."""
+        try:
+            return self.actor.action_log_prob(observations)
+        except ValueError as error:
+            if not self.check_finite:
+                raise
+            raise ValueError(
+                f"Non-finite actor output (the Gaussian's mean or std) at gradient step {step} (env step "
+                f"{self.num_timesteps}); the actor's parameters have diverged"
+            ) from error
 
     def learn(
         self: SelfDiffRepSAC,
@@ -678,7 +668,17 @@ class DiffRepSAC(SAC):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "representation", "psi_target", "noise_schedule", "ucb_bonus"]
+        return [
+            *super()._excluded_save_params(),
+            "representation",
+            "psi_target",
+            "diffusion_schedule",
+            "ucb_bonus",
+            "_psi_stats",
+            "_psi_target_stats",
+            "_encoder_stats",
+            "_target_encoder_stats",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, saved_pytorch_variables = super()._get_torch_save_params()
@@ -686,3 +686,18 @@ class DiffRepSAC(SAC):
         if self.ucb_bonus is not None:
             state_dicts.append("ucb_bonus")
         return state_dicts, saved_pytorch_variables
+
+    @property
+    def noise_schedule_name(self) -> str:
+        """Deprecated name of ``noise_schedule`` (the schedule object is ``diffusion_schedule``)."""
+        warnings.warn("DiffRepSAC.noise_schedule_name is deprecated: use noise_schedule", DeprecationWarning, stacklevel=2)
+        return self.noise_schedule
+
+
+_SETTING_NAMES = frozenset(field.name for field in dataclasses.fields(DiffRepSettings))
+#: Arguments that DiffRepSAC passes on to SAC unchanged.
+_SAC_ARGUMENTS = tuple(
+    name
+    for name in inspect.signature(SAC.__init__).parameters
+    if name not in ("self", "policy", "env", "policy_kwargs", "_init_setup_model")
+)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, cast
+import warnings
+from typing import Any
 
 import torch as th
 from gymnasium import spaces
@@ -16,14 +17,37 @@ from stable_baselines3.common.torch_layers import (
     create_mlp,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from stable_baselines3.sac.policies import SACPolicy
+from stable_baselines3.common.utils import FloatSchedule
+from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
 from sb3_diffrep.common.diffusion_targets import DiffusionTarget, LatentTarget, make_diffusion_target
-from sb3_diffrep.common.rff import RFF_KINDS, RFFHead
-from sb3_diffrep.common.score_heads import NOISE_EMBEDDINGS, SCORE_MODELS, ScoreHead, make_score_head
+from sb3_diffrep.common.rff import RFFHead
+from sb3_diffrep.common.score_heads import ScoreHead, make_score_head
+from sb3_diffrep.common.torch_layers import TanhRescale, orthogonal_init
+from sb3_diffrep.diffrep_sac.settings import PSI_TARGET_MODES, check_bool, check_choice
 
-PSI_TARGET_MODES = ("online", "ema_next", "ema")
+__all__ = [
+    "PSI_TARGET_MODES",
+    "CnnPolicy",
+    "DiffRepActor",
+    "DiffRepCnnPolicy",
+    "DiffRepCritic",
+    "DiffRepMultiInputPolicy",
+    "DiffRepRepresentation",
+    "DiffRepSACPolicy",
+    "MlpPolicy",
+    "MultiInputPolicy",
+    "PsiNetwork",
+    "check_action_space",
+]
+
+
+def check_action_space(action_space: spaces.Space) -> spaces.Box:
+    """:return: ``action_space`` if it is a ``Box``; raise a ``ValueError`` that names it otherwise"""
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"DiffRepSAC supports Box (continuous) action spaces only, got {action_space}")
+    return action_space
 
 
 def _check_positive_int(name: str, value: Any) -> int:
@@ -40,66 +64,92 @@ def _check_arch(name: str, value: Any, allow_empty: bool = True) -> list[int]:
     return list(value)
 
 
-def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise ValueError(f"Unknown {name} {value!r}: expected one of {list(choices)}")
-    return value
+def _critic_arch(critic_net_arch: list[int] | None, net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
+    """
+    Hidden widths of each Q head after the RFF layer: ``critic_net_arch`` if given, else SAC's reading of
+    ``net_arch`` (a list: actor and critic; a dict: its ``qf`` entry), else ``[256]``.
+    """
+    if critic_net_arch is None and isinstance(net_arch, dict) and "qf" in net_arch:
+        critic_net_arch = list(net_arch["qf"])
+    elif critic_net_arch is None and isinstance(net_arch, list | tuple):
+        critic_net_arch = list(net_arch)
+    return _check_arch("policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, False)
+
+
+def _resolve_psi_dim(psi_dim: int | None, feature_dim: int | None) -> int:
+    """``psi_dim``, or its deprecated name ``feature_dim``, or 256."""
+    if feature_dim is not None:
+        if psi_dim is not None:
+            raise ValueError("policy_kwargs: give psi_dim only (feature_dim is its deprecated name), not both")
+        warnings.warn("policy_kwargs['feature_dim'] is deprecated: use 'psi_dim'", DeprecationWarning, stacklevel=3)
+        psi_dim = feature_dim
+    return _check_positive_int("policy_kwargs['psi_dim']", 256 if psi_dim is None else psi_dim)
 
 
 class PsiNetwork(BaseModel):
     """
     The representation ψ(s, a) ∈ R^d: ``MLP(features_extractor(s) ⊕ a)``. ψ never sees the noise level.
+    With ``input_embedding = e`` (2025 code), s and a first go through separate ``Linear(2e) → act → Linear(e)``
+    towers: ``MLP(tower_s(features(s)) ⊕ tower_a(a))``.
 
     :param observation_space: Observation space
     :param action_space: Action space
-    :param feature_dim: ``d``
+    :param psi_dim: ``d``
     :param net_arch: Hidden layer widths
     :param activation_fn: Activation function
     :param layer_norm: Whether to add LayerNorm after each hidden linear layer
     :param features_extractor: Observation features extractor (owned by this network)
     :param features_dim: Output dimension of the features extractor
     :param normalize_images: Whether to divide image observations by 255
+    :param input_embedding: Output width ``e`` of the separate s and a towers (``None``: no towers)
     """
 
     def __init__(
         self,
         observation_space: spaces.Space,
         action_space: spaces.Box,
-        feature_dim: int,
+        psi_dim: int,
         net_arch: list[int],
         activation_fn: type[nn.Module],
         layer_norm: bool,
         features_extractor: BaseFeaturesExtractor,
         features_dim: int,
         normalize_images: bool = True,
+        input_embedding: int | None = None,
     ) -> None:
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
-        self.feature_dim = feature_dim
+        self.psi_dim = psi_dim
+        action_dim = get_action_dim(action_space)
+        self.state_tower: nn.Module = nn.Identity()
+        self.action_tower: nn.Module = nn.Identity()
+        input_dim = features_dim + action_dim
+        if input_embedding is not None:
+            self.state_tower = nn.Sequential(*create_mlp(features_dim, input_embedding, [2 * input_embedding], activation_fn))
+            self.action_tower = nn.Sequential(*create_mlp(action_dim, input_embedding, [2 * input_embedding], activation_fn))
+            input_dim = 2 * input_embedding
         layers = create_mlp(
-            features_dim + get_action_dim(action_space),
-            feature_dim,
-            net_arch,
-            activation_fn,
-            post_linear_modules=[nn.LayerNorm] if layer_norm else None,
+            input_dim, psi_dim, net_arch, activation_fn, post_linear_modules=[nn.LayerNorm] if layer_norm else None
         )
         self.net = nn.Sequential(*layers)
 
     def forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         assert self.features_extractor is not None
         features = self.extract_features(obs, self.features_extractor)
-        return self.net(th.cat([features, actions], dim=1))
+        return self.net(th.cat([self.state_tower(features), self.action_tower(actions)], dim=1))
 
 
 class DiffRepRepresentation(nn.Module):
     """
     Everything trained by the representation objective: ψ, the score head (ζ or ν) and the optional reward head.
-    It has its own optimizer, ``representation.optimizer``.
+    It has its own optimizer, ``representation.optimizer``, which is also the only optimizer of ψ when the critic
+    trains ψ (``critic_trains_psi``).
 
     :param psi: The ψ network
     :param score_head: The factorised score head
-    :param reward_head: Optional RFF head predicting the reward from ψ(s, a)
+    :param reward_head: Optional RFF head predicting the reward from ψ(s, a) (its own RFF layer and hidden layers;
+        it shares ψ, not φ, with the Q heads)
     """
 
     optimizer: th.optim.Optimizer
@@ -144,15 +194,15 @@ class DiffRepCritic(BaseModel):
     ) -> None:
         super().__init__(observation_space, action_space, features_extractor=None)
         object.__setattr__(self, "psi", psi)  # a reference, deliberately not registered as a submodule
-        self.n_critics = n_critics
         self.q_networks = nn.ModuleList(
-            [RFFHead(psi.feature_dim, rff_dim, net_arch, kind=rff_kind, layer_norm=layer_norm) for _ in range(n_critics)]
+            [RFFHead(psi.psi_dim, rff_dim, net_arch, kind=rff_kind, layer_norm=layer_norm) for _ in range(n_critics)]
         )
 
     @property
     def heads(self) -> list[RFFHead]:
-        """The ``n_critics`` Q heads."""
-        return [cast(RFFHead, q_net) for q_net in self.q_networks]
+        """Deprecated name of ``q_networks``."""
+        warnings.warn("DiffRepCritic.heads is deprecated: use q_networks", DeprecationWarning, stacklevel=2)
+        return list(self.q_networks)  # type: ignore[arg-type]
 
     def q_values(self, psi_features: th.Tensor) -> tuple[th.Tensor, ...]:
         """
@@ -165,14 +215,73 @@ class DiffRepCritic(BaseModel):
         return self.q_values(self.psi(obs, actions))
 
 
+class DiffRepActor(Actor):
+    """
+    SB3's SAC actor with three options of the reference codes (all off by default: SB3's actor).
+
+    :param log_std_bounds: ``(low, high)``: log σ squashed into the bounds by a tanh rescale (2024 code: ``(−5, 2)``)
+        instead of SB3's clamp to ``[−20, 2]``. Not with gSDE
+    :param layer_norm: LayerNorm after each hidden linear layer (2025 code)
+    :param ortho_init: Orthogonal weights and zero biases for every linear layer (2024 code)
+    :param kwargs: Arguments of SB3's ``Actor``
+    """
+
+    def __init__(
+        self,
+        *args: Any,
+        log_std_bounds: tuple[float, float] | None = None,
+        layer_norm: bool = False,
+        ortho_init: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        self.log_std_bounds = None if log_std_bounds is None else (float(log_std_bounds[0]), float(log_std_bounds[1]))
+        self.layer_norm = layer_norm
+        self.ortho_init = ortho_init
+        if layer_norm:
+            self.latent_pi = nn.Sequential(
+                *create_mlp(self.features_dim, -1, self.net_arch, self.activation_fn, post_linear_modules=[nn.LayerNorm])
+            )
+        if self.log_std_bounds is not None:
+            if self.use_sde:
+                raise ValueError("policy_kwargs['actor_log_std_bounds'] cannot be combined with use_sde=True")
+            # SB3's clamp to [−20, 2] afterwards leaves values in [−5, 2] unchanged.
+            self.log_std = nn.Sequential(self.log_std, TanhRescale(*self.log_std_bounds))
+        if ortho_init:
+            self.apply(orthogonal_init)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(log_std_bounds=self.log_std_bounds, layer_norm=self.layer_norm, ortho_init=self.ortho_init)
+        return data
+
+
+#: Arguments that DiffRepSACPolicy passes on to SACPolicy unchanged (``optimizer_kwargs`` gets a default first).
+_SAC_POLICY_ARGUMENTS = (
+    "net_arch",
+    "activation_fn",
+    "use_sde",
+    "log_std_init",
+    "use_expln",
+    "clip_mean",
+    "features_extractor_class",
+    "features_extractor_kwargs",
+    "normalize_images",
+    "optimizer_class",
+    "n_critics",
+    "share_features_extractor",
+)
+
+
 class DiffRepSACPolicy(SACPolicy):
     """
     Policy class for DiffRepSAC: SB3's SAC actor, the Diff-SR representation and the RFF critic.
 
-    :param observation_space: Observation space (a ``Box``)
+    :param observation_space: Observation space
     :param action_space: Action space (a ``Box``)
     :param lr_schedule: Learning rate schedule of actor and critic
-    :param net_arch: Actor hidden widths; a dict ``dict(pi=[...], qf=[...])`` also sets ``critic_net_arch`` from ``qf``
+    :param net_arch: Hidden widths as in SAC: a list sets the actor and the Q heads (after their RFF layer), a dict
+        ``dict(pi=[...], qf=[...])`` sets them apart; ``critic_net_arch`` overrides the Q heads' widths
     :param activation_fn: Activation function of the actor
     :param use_sde: Whether to use State Dependent Exploration
     :param log_std_init: Initial value for the log standard deviation
@@ -187,11 +296,12 @@ class DiffRepSACPolicy(SACPolicy):
     :param n_critics: Number of Q heads sharing ψ
     :param share_features_extractor: Must be False: ψ owns its features extractor, trained by the
         representation loss
-    :param feature_dim: Dimension ``d`` of ψ(s, a)
+    :param psi_dim: Dimension ``d`` of ψ(s, a) (``None``: 256)
     :param psi_net_arch: Hidden widths of ψ
     :param score_net_arch: Hidden widths of ζ (bilinear head) or ν (energy head)
-    :param critic_net_arch: Hidden widths of each Q head after the RFF layer (at least one: φ = ELU(W · RFF(ψ)))
-    :param rff_dim: Number of RFF frequencies of each Q head (and of the reward head)
+    :param critic_net_arch: Hidden widths of each Q head after the RFF layer (at least one: φ = ELU(W · RFF(ψ)));
+        ``None``: from ``net_arch`` as in SAC, else ``[256]``
+    :param rff_dim: Number of RFF frequencies of each Q head (and of the reward head); ``None``: ``psi_dim``
     :param rff_kind: ``"sin"`` (2024 code) or ``"sincos"`` (2025 code)
     :param layer_norm: LayerNorm in ψ, the score head and on the critic input and hidden layers (2025 code)
     :param representation_activation_fn: Activation of ψ and the score head
@@ -203,14 +313,24 @@ class DiffRepSACPolicy(SACPolicy):
     :param psi_target_mode: Which ψ the critic heads read (set by ``DiffRepSAC``): ``"online"`` (ψ everywhere),
         ``"ema_next"`` (a Polyak copy ψ̄ for the next-state features of the Bellman target), ``"ema"``
         (ψ̄ for all critic and actor features)
-    :param critic_trains_psi: Whether the critic loss also trains ψ, its encoder included (set by ``DiffRepSAC``)
+    :param critic_trains_psi: Whether the critic loss also trains ψ, its encoder included (set by ``DiffRepSAC``);
+        ψ keeps one optimizer, ``representation.optimizer``
     :param diffusion_target_keys: ``Dict`` observations: the keys whose next values are diffused (``None``:
         ``["observation"]`` for goal-conditioned spaces, every key otherwise); see
         :mod:`sb3_diffrep.common.diffusion_targets`
     :param stacked_frames: Vector observations stacked ``L`` times along the last axis (``VecFrameStack``, zoo
         ``frame_stack``): only the newest frame of the next observation is diffused
+    :param representation_lr: Initial learning rate of the representation optimizer (float or schedule; set by
+        ``DiffRepSAC``, which also follows its schedule)
+    :param psi_input_embedding: Width of separate s and a embedding towers before ψ's MLP (2025 code: 128)
+    :param actor_log_std_bounds: ``(low, high)`` tanh-rescale bounds of the actor's log σ (2024 code: ``(−5, 2)``);
+        ``None``: SB3's clamp
+    :param actor_layer_norm: LayerNorm in the actor's hidden layers (2025 code)
+    :param actor_ortho_init: Orthogonal initialisation of the actor (2024 code)
+    :param feature_dim: Deprecated name of ``psi_dim``
     """
 
+    actor: DiffRepActor
     critic: DiffRepCritic  # type: ignore[assignment]
     critic_target: DiffRepCritic  # type: ignore[assignment]
     representation: DiffRepRepresentation
@@ -235,7 +355,7 @@ class DiffRepSACPolicy(SACPolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
         share_features_extractor: bool = False,
-        feature_dim: int = 256,
+        psi_dim: int | None = None,
         psi_net_arch: list[int] | None = None,
         score_net_arch: list[int] | None = None,
         critic_net_arch: list[int] | None = None,
@@ -251,71 +371,53 @@ class DiffRepSACPolicy(SACPolicy):
         critic_trains_psi: bool = False,
         diffusion_target_keys: list[str] | None = None,
         stacked_frames: int = 1,
+        representation_lr: float | Schedule = 3e-4,
+        psi_input_embedding: int | None = None,
+        actor_log_std_bounds: tuple[float, float] | None = None,
+        actor_layer_norm: bool = False,
+        actor_ortho_init: bool = False,
+        feature_dim: int | None = None,
     ):
-        if not isinstance(observation_space, spaces.Box | spaces.Dict):
-            raise ValueError(
-                f"DiffRepSAC does not support {type(observation_space).__name__} observation spaces "
-                f"({observation_space}): the score model needs a continuous next state to diffuse. Supported: vector "
-                f"Box (MlpPolicy), image Box (CnnPolicy) and Dict observations with vector Box entries to diffuse "
-                f"(MultiInputPolicy)"
-            )
-        if not isinstance(action_space, spaces.Box):
-            raise ValueError(f"DiffRepSAC supports Box (continuous) action spaces only, got {action_space}")
+        arguments = locals()
+        check_action_space(action_space)
         if share_features_extractor:
             raise ValueError(
                 "share_features_extractor=True is not supported by DiffRepSACPolicy: ψ owns its features extractor, "
                 "which the representation loss trains"
             )
-        if critic_net_arch is None and isinstance(net_arch, dict) and "qf" in net_arch:
-            critic_net_arch = list(net_arch["qf"])
-        self.feature_dim = _check_positive_int("policy_kwargs['feature_dim']", feature_dim)
+        self.psi_dim = psi_dim = _resolve_psi_dim(psi_dim, feature_dim)
         self.psi_net_arch = _check_arch("policy_kwargs['psi_net_arch']", [256] if psi_net_arch is None else psi_net_arch)
         self.score_net_arch = _check_arch(
             "policy_kwargs['score_net_arch']", [512] if score_net_arch is None else score_net_arch
         )
-        self.critic_net_arch = _check_arch(
-            "policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, allow_empty=False
-        )
-        self.rff_dim = _check_positive_int("policy_kwargs['rff_dim']", feature_dim if rff_dim is None else rff_dim)
+        self.critic_net_arch = _critic_arch(critic_net_arch, net_arch)
         self.n_critics = _check_positive_int("policy_kwargs['n_critics']", n_critics)
-        self.rff_kind = _check_choice("policy_kwargs['rff_kind']", rff_kind, RFF_KINDS)
-        self.layer_norm = bool(layer_norm)
+        self.rff_dim = _check_positive_int("policy_kwargs['rff_dim']", psi_dim if rff_dim is None else rff_dim)
+        self.rff_kind, self.layer_norm = rff_kind, bool(layer_norm)
         self.representation_activation_fn = representation_activation_fn
-        self.score_model = _check_choice("policy_kwargs['score_model']", score_model, SCORE_MODELS)
-        self.noise_embedding = _check_choice("policy_kwargs['noise_embedding']", noise_embedding, NOISE_EMBEDDINGS)
-        self.noise_embedding_dim = _check_positive_int("policy_kwargs['noise_embedding_dim']", noise_embedding_dim)
+        self.score_model, self.noise_embedding, self.noise_embedding_dim = score_model, noise_embedding, noise_embedding_dim
         self.reward_head = bool(reward_head)
-        self.psi_target_mode = _check_choice("psi_target_mode", psi_target_mode, PSI_TARGET_MODES)
-        if critic_trains_psi and psi_target_mode == "ema":
-            raise ValueError(
-                "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the "
-                "Polyak copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
-            )
-        self.critic_trains_psi = bool(critic_trains_psi)
+        self.psi_target_mode = check_choice("psi_target_mode", psi_target_mode, PSI_TARGET_MODES)
+        self.critic_trains_psi = check_bool("critic_trains_psi", critic_trains_psi)
         self.diffusion_target_keys = None if diffusion_target_keys is None else list(diffusion_target_keys)
         self.stacked_frames = stacked_frames
-        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
-            # One fused kernel per optimizer step instead of a Python loop over the parameters: 3.3 ms of a 28.5 ms
-            # gradient step on HalfCheetah-v5 on one CPU thread (docs/perf-notes.md). Same update rule.
-            optimizer_kwargs = dict(fused=True)
-        super().__init__(
-            observation_space,
-            action_space,
-            lr_schedule,
-            net_arch=net_arch,
-            activation_fn=activation_fn,
-            use_sde=use_sde,
-            log_std_init=log_std_init,
-            use_expln=use_expln,
-            clip_mean=clip_mean,
-            features_extractor_class=features_extractor_class,
-            features_extractor_kwargs=features_extractor_kwargs,
-            normalize_images=normalize_images,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
-            n_critics=n_critics,
-            share_features_extractor=False,
+        self.representation_lr = representation_lr
+        self.psi_input_embedding = psi_input_embedding
+        if psi_input_embedding is not None:
+            _check_positive_int("policy_kwargs['psi_input_embedding']", psi_input_embedding)
+        self.actor_options = dict(
+            log_std_bounds=actor_log_std_bounds, layer_norm=actor_layer_norm, ortho_init=actor_ortho_init
         )
+        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            optimizer_kwargs = dict(fused=True)  # one kernel per step, not a loop over the parameters (perf-notes)
+        sac_arguments = {name: arguments[name] for name in _SAC_POLICY_ARGUMENTS}
+        super().__init__(observation_space, action_space, lr_schedule, **sac_arguments, optimizer_kwargs=optimizer_kwargs)
+
+    @property
+    def feature_dim(self) -> int:
+        """Deprecated name of ``psi_dim``."""
+        warnings.warn("DiffRepSACPolicy.feature_dim is deprecated: use psi_dim", DeprecationWarning, stacklevel=2)
+        return self.psi_dim
 
     def _build(self, lr_schedule: Schedule) -> None:
         self.actor = self.make_actor()
@@ -323,7 +425,9 @@ class DiffRepSACPolicy(SACPolicy):
 
         self.representation = self.make_representation()
         self.representation.optimizer = self.optimizer_class(
-            self.representation.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs  # type: ignore[call-arg]
+            self.representation.parameters(),
+            lr=FloatSchedule(self.representation_lr)(1.0),
+            **self.optimizer_kwargs,  # type: ignore[call-arg]
         )
         if self.psi_target_mode == "online":
             self.psi_target = None
@@ -340,10 +444,15 @@ class DiffRepSACPolicy(SACPolicy):
         self.critic_target = self.make_critic(psi=target_psi)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.set_training_mode(False)
-        param_groups: list[dict[str, Any]] = [{"params": list(self.critic.parameters())}]
-        if self.critic_trains_psi:
-            param_groups.append({"params": list(self.representation.psi.parameters())})
-        self.critic.optimizer = self.optimizer_class(param_groups, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+        # The critic optimizer steps the Q heads only; with critic_trains_psi, the critic loss's gradient on ψ is
+        # applied by ψ's one optimizer, representation.optimizer (see DiffRepSAC._critic_step).
+        self.critic.optimizer = self.optimizer_class(
+            [{"params": list(self.critic.parameters())}], lr=lr_schedule(1), **self.optimizer_kwargs  # type: ignore[call-arg]
+        )
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> DiffRepActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return DiffRepActor(**actor_kwargs, **self.actor_options).to(self.device)
 
     def make_psi(self) -> PsiNetwork:
         """:return: A new ψ network with its own features extractor"""
@@ -351,13 +460,14 @@ class DiffRepSACPolicy(SACPolicy):
         return PsiNetwork(
             self.observation_space,
             self.action_space,  # type: ignore[arg-type]
-            feature_dim=self.feature_dim,
+            psi_dim=self.psi_dim,
             net_arch=self.psi_net_arch,
             activation_fn=self.representation_activation_fn,
             layer_norm=self.layer_norm,
             features_extractor=features_extractor,
             features_dim=features_extractor.features_dim,
             normalize_images=self.normalize_images,
+            input_embedding=self.psi_input_embedding,
         ).to(self.device)
 
     def make_representation(self) -> DiffRepRepresentation:
@@ -379,7 +489,7 @@ class DiffRepSACPolicy(SACPolicy):
         score_head = make_score_head(
             self.score_model,
             state_dim=self.diffusion_target.output_dim,
-            feature_dim=self.feature_dim,
+            psi_dim=self.psi_dim,
             net_arch=self.score_net_arch,
             activation_fn=self.representation_activation_fn,
             noise_embedding=self.noise_embedding,
@@ -389,7 +499,7 @@ class DiffRepSACPolicy(SACPolicy):
         reward_head = None
         if self.reward_head:
             reward_head = RFFHead(
-                self.feature_dim, self.rff_dim, self.critic_net_arch, kind=self.rff_kind, layer_norm=self.layer_norm
+                self.psi_dim, self.rff_dim, self.critic_net_arch, kind=self.rff_kind, layer_norm=self.layer_norm
             )
         return DiffRepRepresentation(psi, score_head, reward_head).to(self.device)
 
@@ -415,26 +525,29 @@ class DiffRepSACPolicy(SACPolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            dict(
-                share_features_extractor=False,
-                normalize_images=self.normalize_images,
-                feature_dim=self.feature_dim,
-                psi_net_arch=self.psi_net_arch,
-                score_net_arch=self.score_net_arch,
-                critic_net_arch=self.critic_net_arch,
-                rff_dim=self.rff_dim,
-                rff_kind=self.rff_kind,
-                layer_norm=self.layer_norm,
-                representation_activation_fn=self.representation_activation_fn,
-                score_model=self.score_model,
-                noise_embedding=self.noise_embedding,
-                noise_embedding_dim=self.noise_embedding_dim,
-                reward_head=self.reward_head,
-                psi_target_mode=self.psi_target_mode,
-                critic_trains_psi=self.critic_trains_psi,
-                diffusion_target_keys=self.diffusion_target_keys,
-                stacked_frames=self.stacked_frames,
-            )
+            share_features_extractor=False,
+            normalize_images=self.normalize_images,
+            psi_dim=self.psi_dim,
+            psi_net_arch=self.psi_net_arch,
+            score_net_arch=self.score_net_arch,
+            critic_net_arch=self.critic_net_arch,
+            rff_dim=self.rff_dim,
+            rff_kind=self.rff_kind,
+            layer_norm=self.layer_norm,
+            representation_activation_fn=self.representation_activation_fn,
+            score_model=self.score_model,
+            noise_embedding=self.noise_embedding,
+            noise_embedding_dim=self.noise_embedding_dim,
+            reward_head=self.reward_head,
+            psi_target_mode=self.psi_target_mode,
+            critic_trains_psi=self.critic_trains_psi,
+            diffusion_target_keys=self.diffusion_target_keys,
+            stacked_frames=self.stacked_frames,
+            representation_lr=self.representation_lr,
+            psi_input_embedding=self.psi_input_embedding,
+            actor_log_std_bounds=self.actor_options["log_std_bounds"],
+            actor_layer_norm=self.actor_options["layer_norm"],
+            actor_ortho_init=self.actor_options["ortho_init"],
         )
         return data
 

@@ -2,23 +2,35 @@
 Named configurations of DiffRepSAC.
 
 The two public Diff-SR code bases disagree on most representation settings (see the README, "Reference
-configurations"). Each is available as one argument, ``DiffRepSAC(..., variant=NAME)``; any single setting can
-still be overridden by passing it explicitly (``DiffRepSAC(..., variant="neurips2024", feature_updates=1)``, or a
-``policy_kwargs`` entry).
+configurations"). Each is available as one argument, ``DiffRepSAC(..., variant=NAME)``. Anything the user passes
+beats the variant: an explicit argument (``DiffRepSAC(..., variant="neurips2024", feature_updates=1)``), a
+``policy_kwargs`` entry, and ``policy_kwargs["net_arch"]`` (which sets the critic heads as in SAC).
 
 * ``"neurips2024"``: the NeurIPS 2024 MuJoCo Diff-SR-SAC code (``haotiansun14/rl-rep``,
-  ``agent/diffsrsac/diffsrsac_agent.py``): Beta-CDF low-noise schedule (1000 levels, σ = 0.449), score target,
-  4 representation updates per step at lr 3e-3, ψ 256-d, sin RFF, no LayerNorm, no ψ target, no reward head,
-  1% ε-greedy exploration, ELU actor.
+  ``agent/diffsrsac/diffsrsac_agent.py``, ``agent/sac/actor.py``): Beta-CDF low-noise schedule (1000 levels,
+  σ = 0.449), score target, bilinear score head, 4 representation updates per step at lr 3e-3, ψ 256-d, sin RFF,
+  no LayerNorm, no ψ target, no reward head, 1% ε-greedy exploration; its SAC: critic loss Σ_k MSE (not SB3's
+  ½ Σ_k MSE), temperature loss ``α·(−log π − H̄)`` (SB3: ``−log α·(log π + H̄)``, a gradient smaller by the
+  factor α), actor ``|S|→256→ELU→256→ELU→2|A|`` with orthogonal initialisation and log σ squashed into [−5, 2] by
+  a tanh rescale (SB3 clamps it to [−20, 2]).
 * ``"spectral2025"``: the later DiffSR-TD3 code (``typoverflow/spectral-rl2``, ``spectralrl/algo/state/diffsr``),
-  moved onto SAC: VP schedule with 50 levels, ε target, sinusoidal noise embedding, one representation update per
-  step at lr 1e-4, reward head 0.1, Polyak ψ̄ (τ = 0.005) for all critic features, LayerNorm, sin+cos RFF, 512-d
-  features. Known differences: SAC instead of TD3, and plain MLPs (with LayerNorm) instead of pre-LN residual
-  Mish blocks for ψ and ζ.
+  moved onto SAC: VP schedule with 50 levels, ε target, sinusoidal noise embedding (frequencies 10000^(−i/half)),
+  bilinear score head, one representation update per step at lr 1e-4, reward head 0.1, Polyak ψ̄ (τ = 0.005) for
+  all critic features, LayerNorm (ψ, ζ, critic heads and actor), sin+cos RFF, 512-d features, s and a embedded by
+  separate ``Linear(256) → Mish → Linear(128)`` towers before ψ's MLP.
+
+Known differences from the references (not matched, each for the reason given):
+
+* ``"spectral2025"``: SAC instead of TD3 (DiffRepSAC is a SAC); plain MLPs with LayerNorm instead of pre-LN
+  residual Mish blocks for ψ and ζ; the reference normalises observations with running mean/std of s and s′
+  inside the agent — use the zoo's ``normalize: "dict(norm_obs=True, norm_reward=False)"`` (SB3's
+  ``VecNormalize``), which normalises sampled s and s′ with the running statistics in the same way.
+* ``"neurips2024"``: SB3's squashed Gaussian (log-probability with SB3's tanh correction) instead of
+  ``torch.distributions``' ``TanhTransform``: the same density up to floating point.
 
 Settings of the SAC loop that the reference codes also changed (warm-up, initial temperature, target update
-period, batch size) are not part of a variant, because they are SAC arguments with SB3 defaults; they are listed
-in :data:`REFERENCE_SAC_KWARGS` and used by the shipped zoo hyperparameters.
+period, batch size) are SAC arguments with SB3 defaults, not part of a variant; they are listed in
+:data:`REFERENCE_SAC_KWARGS` and used by the shipped zoo hyperparameters (a test checks that the two agree).
 """
 
 from __future__ import annotations
@@ -43,11 +55,15 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
             critic_trains_psi=False,
             exploration_epsilon=0.01,
             ucb_coef=0.0,
+            critic_loss_coef=1.0,
+            temperature_loss="alpha",
         ),
         policy=dict(
             net_arch=[256, 256],
             activation_fn=nn.ELU,
-            feature_dim=256,
+            actor_log_std_bounds=(-5.0, 2.0),
+            actor_ortho_init=True,
+            psi_dim=256,
             psi_net_arch=[256],
             score_net_arch=[512],
             critic_net_arch=[256],
@@ -74,10 +90,14 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
             critic_trains_psi=False,
             exploration_epsilon=0.0,
             ucb_coef=0.0,
+            critic_loss_coef=0.5,
+            temperature_loss="log_alpha",
         ),
         policy=dict(
             net_arch=[512, 512, 512],
-            feature_dim=512,
+            actor_layer_norm=True,
+            psi_dim=512,
+            psi_input_embedding=128,
             psi_net_arch=[512, 512, 512],
             score_net_arch=[512, 512, 512],
             critic_net_arch=[512],
@@ -93,21 +113,26 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 #: Diff-SR arguments of ``DiffRepSAC`` and their library defaults (``variant=None``): the 2024 MuJoCo
-#: configuration, except for one representation update per step at lr 3e-4 (instead of 4 at 3e-3), the 2025
-#: code's reward head (0.1), chosen by measurement on Pendulum-v1 (README, "Library defaults"), and no ε-greedy.
-#: ``psi_tau=None`` means "the same as ``tau``".
+#: configuration with five changes, each chosen by measurement (README, "Library defaults"): one representation
+#: update per step at lr 3e-4 (instead of 4 at 3e-3) and the 2025 code's reward head (0.1), on Pendulum-v1; no
+#: ε-greedy; SB3's SAC losses (½ Σ MSE critic loss, log-α temperature loss) and SB3's actor. The policy's defaults
+#: add the sixth change, the energy score head (``score_model="energy"``: 2× cheaper per gradient step on
+#: HalfCheetah-v5, same sample efficiency on the quick profile). ``psi_tau=None`` means "the same as ``tau``".
 LIBRARY_DEFAULTS: dict[str, Any] = {
     **VARIANTS["neurips2024"]["algorithm"],
     "feature_updates": 1,
     "representation_lr": 3e-4,
     "reward_coef": 0.1,
     "exploration_epsilon": 0.0,
+    "critic_loss_coef": 0.5,
+    "temperature_loss": "log_alpha",
 }
 
-#: SAC-loop settings of each reference code (pass them as ``DiffRepSAC`` arguments or in the zoo YAML).
+#: SAC-loop settings of each reference code (pass them as ``DiffRepSAC`` arguments or in the zoo YAML). The 2025
+#: code warms up for 10 000 frames at action repeat 2, i.e. 5 000 agent steps.
 REFERENCE_SAC_KWARGS: dict[str, dict[str, Any]] = {
     "neurips2024": dict(learning_starts=25_000, ent_coef="auto_0.1", target_update_interval=2, batch_size=256, gamma=0.99),
-    "spectral2025": dict(learning_starts=20_000, batch_size=512, gamma=0.99, tau=0.005),
+    "spectral2025": dict(learning_starts=5_000, batch_size=512, gamma=0.99, tau=0.005),
 }
 
 
@@ -115,17 +140,15 @@ def resolve_variant(
     variant: str | None, explicit: dict[str, Any], policy_kwargs: dict[str, Any] | None
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """
-    Merge explicit arguments over a variant over the library defaults.
+    Deprecated: use :meth:`sb3_diffrep.diffrep_sac.settings.DiffRepSettings.resolve`.
 
-    :param variant: ``None`` (library defaults) or a key of :data:`VARIANTS`
-    :param explicit: Diff-SR arguments as passed (``None`` = not set)
-    :param policy_kwargs: ``policy_kwargs`` as passed
     :return: ``(algorithm_kwargs, policy_kwargs)``, fully resolved
     """
-    if variant is not None and variant not in VARIANTS:
-        raise ValueError(f"Unknown variant {variant!r}: expected None or one of {list(VARIANTS)}")
-    preset = VARIANTS[variant] if variant is not None else {"algorithm": {}, "policy": {}}
-    algorithm_kwargs = {**LIBRARY_DEFAULTS, **preset["algorithm"]}
-    algorithm_kwargs.update({key: value for key, value in explicit.items() if value is not None})
-    resolved_policy_kwargs = {**preset["policy"], **(policy_kwargs or {})}
-    return algorithm_kwargs, resolved_policy_kwargs
+    import dataclasses
+    import warnings
+
+    from sb3_diffrep.diffrep_sac.settings import DiffRepSettings
+
+    warnings.warn("resolve_variant is deprecated: use DiffRepSettings.resolve", DeprecationWarning, stacklevel=2)
+    settings, resolved = DiffRepSettings.resolve(variant, explicit, policy_kwargs)
+    return dataclasses.asdict(settings), resolved

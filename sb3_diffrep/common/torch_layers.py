@@ -1,0 +1,36 @@
+"""Small torch layers shared by the Diff-SR policies."""
+
+from __future__ import annotations
+
+import torch as th
+from torch import nn
+
+
+class TanhRescale(nn.Module):
+    """
+    Squash into ``[low, high]`` smoothly: ``low + (high − low)·(tanh(x) + 1)/2`` (the log-std bound of the 2024
+    Diff-SR-SAC actor, where SB3 clamps).
+
+    :param low: Lower bound
+    :param high: Upper bound (``> low``)
+    """
+
+    def __init__(self, low: float, high: float) -> None:
+        super().__init__()
+        if not low < high:
+            raise ValueError(f"TanhRescale needs low < high, got ({low!r}, {high!r})")
+        self.low, self.high = float(low), float(high)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return self.low + 0.5 * (self.high - self.low) * (th.tanh(x) + 1.0)
+
+    def extra_repr(self) -> str:
+        return f"low={self.low}, high={self.high}"
+
+
+def orthogonal_init(module: nn.Module) -> None:
+    """For ``module.apply``: orthogonal weights (gain 1) and zero biases for every ``nn.Linear``."""
+    if isinstance(module, nn.Linear):
+        nn.init.orthogonal_(module.weight)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)

@@ -1,0 +1,173 @@
+"""
+The Diff-SR settings of ``DiffRepSAC``, resolved (explicit argument > ``policy_kwargs`` entry > variant > library
+default) and validated in one place.
+
+Settings that a building block of :mod:`sb3_diffrep.common` receives and checks itself when the model is built
+(the noise schedule and its level count, ``noise_scale``, the UCB constants, the score model, the RFF kind, the
+noise embedding) are not checked again here: each value has exactly one check, with a message that names it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.type_aliases import Schedule
+
+from sb3_diffrep.common.losses import SCORE_TARGETS
+from sb3_diffrep.diffrep_sac.variants import LIBRARY_DEFAULTS, VARIANTS
+
+PSI_TARGET_MODES = ("online", "ema_next", "ema")
+TEMPERATURE_LOSSES = ("log_alpha", "alpha")
+
+#: ``DiffRepSAC`` arguments that the policy needs too: they are passed on through ``policy_kwargs``.
+POLICY_SETTINGS = ("psi_target_mode", "critic_trains_psi", "representation_lr")
+
+
+def check_coefficient(name: str, value: Any) -> float:
+    """:return: ``value`` as a float, if it is finite and ``>= 0``; raise a ``ValueError`` naming ``name`` otherwise"""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name} must be a finite float >= 0 (0 disables it), got {value!r}")
+    return float(value)
+
+
+def check_positive(name: str, value: Any, accepted: str = "a finite float > 0") -> float:
+    """:return: ``value`` as a float, if it is finite and ``> 0``; raise a ``ValueError`` naming ``name`` otherwise"""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"{name} must be {accepted}, got {value!r}")
+    return float(value)
+
+
+def check_fraction(name: str, value: Any) -> float:
+    """:return: ``value`` as a float, if it is in ``[0, 1]``; raise a ``ValueError`` naming ``name`` otherwise"""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
+        raise ValueError(f"{name} must be a float in [0, 1], got {value!r}")
+    return float(value)
+
+
+def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    """:return: ``value``, if it is one of ``choices``; raise a ``ValueError`` naming ``name`` otherwise"""
+    if value not in choices:
+        raise ValueError(f"Unknown {name} {value!r}: expected one of {list(choices)}")
+    return value
+
+
+def check_bool(name: str, value: Any) -> bool:
+    """:return: ``value``, if it is a bool; raise a ``ValueError`` naming ``name`` otherwise"""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be a bool, got {value!r}")
+    return bool(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class DiffRepSettings:
+    """
+    The resolved Diff-SR settings of a ``DiffRepSAC`` model (see ``DiffRepSAC`` for their meaning). Built by
+    :meth:`resolve`; the values are validated and normalised (ints, floats, bools) on construction.
+    """
+
+    feature_updates: int
+    representation_lr: float | Schedule
+    noise_schedule: str
+    n_noise_levels: int
+    noise_scale: float
+    score_target: str
+    reward_coef: float
+    ortho_coef: float
+    psi_target_mode: str
+    psi_tau: float | None
+    critic_trains_psi: bool
+    exploration_epsilon: float
+    ucb_coef: float
+    critic_loss_coef: float
+    temperature_loss: str
+
+    def __post_init__(self) -> None:
+        updates = self.feature_updates
+        if isinstance(updates, bool) or not isinstance(updates, int | np.integer) or updates < 0:
+            raise ValueError(f"feature_updates must be an int >= 0, got {updates!r}")
+        if not callable(self.representation_lr):
+            check_positive("representation_lr", self.representation_lr, "a finite float > 0 or a schedule")
+        checked: dict[str, Any] = dict(
+            feature_updates=int(updates),
+            score_target=check_choice("score_target", self.score_target, SCORE_TARGETS),
+            reward_coef=check_coefficient("reward_coef", self.reward_coef),
+            ortho_coef=check_coefficient("ortho_coef", self.ortho_coef),
+            ucb_coef=check_coefficient("ucb_coef", self.ucb_coef),
+            critic_loss_coef=check_positive("critic_loss_coef", self.critic_loss_coef),
+            psi_target_mode=check_choice("psi_target_mode", self.psi_target_mode, PSI_TARGET_MODES),
+            psi_tau=None if self.psi_tau is None else check_fraction("psi_tau", self.psi_tau),
+            critic_trains_psi=check_bool("critic_trains_psi", self.critic_trains_psi),
+            exploration_epsilon=check_fraction("exploration_epsilon", self.exploration_epsilon),
+            temperature_loss=check_choice("temperature_loss", self.temperature_loss, TEMPERATURE_LOSSES),
+        )
+        if checked["critic_trains_psi"] and checked["psi_target_mode"] == "ema":
+            raise ValueError(
+                "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the "
+                "Polyak copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
+            )
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def resolve(
+        cls, variant: str | None, explicit: dict[str, Any], policy_kwargs: dict[str, Any] | None
+    ) -> tuple[DiffRepSettings, dict[str, Any]]:
+        """
+        Merge, for every setting, the first of: the explicit argument (not ``None``), the ``policy_kwargs`` entry
+        (for the settings the policy shares, :data:`POLICY_SETTINGS`), the variant's value, the library default.
+        ``policy_kwargs`` are merged over the variant's network settings in the same way (see
+        :func:`resolve_policy_kwargs`), and receive the shared settings.
+
+        :param variant: ``None`` (library defaults) or a key of :data:`~sb3_diffrep.diffrep_sac.variants.VARIANTS`
+        :param explicit: Diff-SR arguments as passed to ``DiffRepSAC`` (``None``: not set)
+        :param policy_kwargs: ``policy_kwargs`` as passed
+        :return: ``(settings, policy_kwargs)``, fully resolved
+        """
+        if variant is not None and variant not in VARIANTS:
+            raise ValueError(f"Unknown variant {variant!r}: expected None or one of {list(VARIANTS)}")
+        preset = VARIANTS[variant] if variant is not None else {"algorithm": {}, "policy": {}}
+        user_policy_kwargs = dict(policy_kwargs or {})
+        values = {**LIBRARY_DEFAULTS, **preset["algorithm"]}
+        for name in POLICY_SETTINGS:
+            if name in user_policy_kwargs:
+                given = explicit.get(name)
+                if given is not None and given != user_policy_kwargs[name]:
+                    raise ValueError(
+                        f"policy_kwargs[{name!r}]={user_policy_kwargs[name]!r} conflicts with {name}={given!r}: "
+                        f"set it once, as a DiffRepSAC argument"
+                    )
+                values[name] = user_policy_kwargs[name]
+        values.update({key: value for key, value in explicit.items() if value is not None})
+        settings = cls(**values)
+        if "reward_head" in user_policy_kwargs and bool(user_policy_kwargs["reward_head"]) != (settings.reward_coef > 0):
+            raise ValueError("policy_kwargs['reward_head'] is set from reward_coef (> 0 builds the head); do not pass it")
+        resolved = resolve_policy_kwargs(preset["policy"], user_policy_kwargs)
+        resolved.update({name: getattr(settings, name) for name in POLICY_SETTINGS})
+        resolved["reward_head"] = settings.reward_coef > 0
+        return settings, resolved
+
+
+def resolve_policy_kwargs(preset: dict[str, Any], user: dict[str, Any]) -> dict[str, Any]:
+    """
+    ``policy_kwargs`` of the user over a variant's network settings. A user's ``net_arch`` sets the critic heads'
+    hidden widths as in SAC (a list: actor and critic; a dict: its ``qf`` entry), so it also replaces the
+    variant's ``critic_net_arch``, unless the user passes ``critic_net_arch`` too. ``feature_dim`` (deprecated) is
+    read as ``psi_dim``.
+
+    :param preset: The variant's policy settings
+    :param user: ``policy_kwargs`` as passed
+    :return: The merged ``policy_kwargs``
+    """
+    if "feature_dim" in user and "psi_dim" not in user:
+        warnings.warn("policy_kwargs['feature_dim'] is deprecated: use 'psi_dim'", DeprecationWarning, stacklevel=3)
+        user = {("psi_dim" if key == "feature_dim" else key): value for key, value in user.items()}
+    merged = {**preset, **user}
+    net_arch = user.get("net_arch")
+    user_sets_critic = isinstance(net_arch, list | tuple) or (isinstance(net_arch, dict) and "qf" in net_arch)
+    if user_sets_critic and "critic_net_arch" not in user:
+        merged.pop("critic_net_arch", None)
+    return merged
