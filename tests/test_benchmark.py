@@ -46,9 +46,22 @@ def test_benchmark_end_to_end(tmp_path, capsys):
 
 
 def test_throughput_mode(capsys):
-    main(["--throughput", "--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "60", "--warmup", "110"])
+    # 62 steps in 3 rounds: 20 per round, 60 timed steps per algorithm
+    main(["--throughput", "--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "62", "--warmup", "110"])
     out = capsys.readouterr().out
-    assert "| diffrep_sac |" in out and "| sac |" in out and "1.00" in out
+    assert "Pendulum-v1: 60 timed env steps each, 3 alternating rounds" in out
+    rows = {}
+    for line in out.splitlines():
+        cells = [cell.strip() for cell in line.strip("|").split("|")]
+        if len(cells) == 3 and cells[0] in ("diffrep_sac", "sac"):
+            rows[cells[0]] = (float(cells[1]), float(cells[2]))
+    assert rows.keys() == {"diffrep_sac", "sac"}
+    (speed, ratio), (sac_speed, sac_ratio) = rows["diffrep_sac"], rows["sac"]
+    assert all(np.isfinite(value) and value > 0 for value in (speed, sac_speed, ratio))
+    assert sac_ratio == 1.0
+    # the ratio is diffrep_sac's speed over SAC's, up to the rounding of the printed values (0.05 steps/s, 0.005)
+    low, high = (speed - 0.05) / (sac_speed + 0.05), (speed + 0.05) / (sac_speed - 0.05)
+    assert low - 0.005 <= ratio <= high + 0.005
 
 
 def test_overrides_merge_policy_kwargs():
