@@ -29,6 +29,14 @@ def build(algo: str, env_id: str, kwargs: dict, seed: int = 0):
     return model
 
 
+def compile_modules(model: DiffRepSAC) -> None:
+    """``nn.Module.compile()`` of ψ's MLP, the Q heads, the reward head and the actor's MLP (docs/perf-notes.md, #7)."""
+    modules = [model.representation.psi.net, *model.critic.q_networks, model.representation.reward_head, model.actor.latent_pi]
+    for module in modules:
+        if module is not None:
+            module.compile(dynamic=False)
+
+
 def time_steps(model, n: int) -> float:
     start = time.perf_counter()
     model.train(gradient_steps=n, batch_size=256)
@@ -43,12 +51,18 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--no-sac", action="store_true")
+    parser.add_argument("--compile", action="store_true", help="also time each config with compile_modules() applied")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     names = ([] if args.no_sac else ["sac"]) + args.configs
     models = {
         name: build("sac" if name == "sac" else "diffrep_sac", args.env, {} if name == "sac" else eval(name)) for name in names
     }
+    if args.compile:
+        for name in args.configs:
+            models[f"{name} compiled"] = build("diffrep_sac", args.env, eval(name))
+            compile_modules(models[f"{name} compiled"])
+        names = list(models)
     times: dict[str, list[float]] = {name: [] for name in names}
     for model in models.values():
         time_steps(model, 10)  # warm-up
