@@ -148,7 +148,7 @@ def test_her_learns_the_point_goal_task():
     env = PointGoalEnv()
     model = DiffRepSAC(
         "MultiInputPolicy", env, seed=0, gamma=0.95, learning_rate=1e-3, learning_starts=300, batch_size=128,
-        policy_kwargs=dict(net_arch=[64, 64], feature_dim=64, psi_net_arch=[64], score_net_arch=[64], critic_net_arch=[64]),
+        policy_kwargs=dict(net_arch=[64, 64], psi_dim=64, psi_net_arch=[64], score_net_arch=[64], critic_net_arch=[64]),
         **HER_KWARGS,
     )  # fmt: skip
     model.learn(4500)  # success 1.0 from 4000 steps on for seed 0 (SB3 SAC with the same settings: 2000)

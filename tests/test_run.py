@@ -121,11 +121,9 @@ def test_variant_settings_and_overrides():
     assert model.diffusion_schedule.n_levels == 50 and model.score_target == "epsilon" and model.reward_coef == 0.1
     assert model.psi_target is not None and model.critic.psi is model.psi_target
     assert model.representation.reward_head is not None
-    assert model.policy.layer_norm and model.policy.rff_kind == "sincos" and model.policy.feature_dim == 512
-    model = DiffRepSAC(
-        "MlpPolicy", "Pendulum-v1", variant="neurips2024", feature_updates=1, policy_kwargs=dict(feature_dim=32)
-    )
-    assert model.feature_updates == 1 and model.policy.feature_dim == 32
+    assert model.policy.layer_norm and model.policy.rff_kind == "sincos" and model.policy.psi_dim == 512
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", variant="neurips2024", feature_updates=1, policy_kwargs=dict(psi_dim=32))
+    assert model.feature_updates == 1 and model.policy.psi_dim == 32
     assert model.noise_schedule == "beta_cdf" and model.noise_scale == 0.449 and model.exploration_epsilon == 0.01
     assert model.psi_target is None and model.critic.psi is model.representation.psi is model.critic_target.psi
 
@@ -177,7 +175,7 @@ def test_exploration_epsilon_replaces_actions():
 
 
 def test_library_defaults():
-    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", tau=0.02, policy_kwargs=dict(feature_dim=8))
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", tau=0.02, policy_kwargs=dict(psi_dim=8))
     assert (model.feature_updates, model.representation_lr, model.reward_coef) == (1, 3e-4, 0.1)
     assert model.noise_schedule == "beta_cdf" and model.noise_scale == 0.449 and model.score_target == "score"
     assert model.psi_tau == 0.02  # follows tau unless set
