@@ -4,7 +4,7 @@ import pytest
 import torch as th
 
 from sb3_diffrep import DiffRepSAC
-from tests.conftest import tiny_kwargs
+from tests.helpers import tiny_kwargs
 
 
 def _params(module):

@@ -8,7 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.diffrep_sac import DiffRepSACPolicy
-from tests.conftest import flatten, tiny_kwargs
+from tests.helpers import flatten, tiny_kwargs
 
 OPTIONS = [
     dict(),
