@@ -14,43 +14,57 @@ applies to every algorithm.
     python -m sb3_diffrep.benchmark --profile quick --out bench          # about an hour on a 2-core CPU
     python -m sb3_diffrep.benchmark --profile paper --out bench_paper    # the paper's protocol, for GPUs/clusters
     python -m sb3_diffrep.benchmark --throughput --envs HalfCheetah-v5 --steps 300
+    python -m sb3_diffrep.benchmark --profile standard --labels diffrep_sac sac --envs Hopper-v5 --out bench
 
 Outputs under ``--out``: ``runs/<env>/<algo>/seed<k>.csv`` (step, eval return mean/std, wall time, env steps/s,
-peak memory, success rate), ``curves_<env>.png`` (mean ± std over seeds) and ``summary.md``: final return mean ± std, the
-interquartile mean with a 95% stratified-bootstrap CI (when >= 3 seeds), the paper's statistic (per seed, the mean
-of the evaluations in the last ``--window`` env steps; then mean ± std over seeds) and throughput ratios to SAC.
-Runs that finished are skipped when the command is run again; a run that was interrupted restarts from scratch.
+peak memory, success rate), ``curves_<env>.png`` (mean ± std over seeds, against env steps),
+``curves_<env>_wallclock.png`` (against wall-clock time) and ``summary.md`` (see :mod:`~sb3_diffrep.benchmark.summary`).
+Each run also writes ``seed<k>.json`` (the commit it ran on, versions, effective settings). Runs that finished are
+skipped when the command is run again; a run that was interrupted (even by ``kill -9``) continues from its last
+checkpoint (every ``--checkpoint-freq`` env steps, in ``--checkpoint-dir``) and writes the same evaluations as an
+uninterrupted run. ``--jobs N`` runs N runs at a time in worker processes (one torch thread each by default).
 For short budgets the warm-up (``learning_starts``) of every algorithm is capped at a quarter of the run.
+
+    python -m sb3_diffrep.benchmark --profile standard --jobs 2 --out docs/results/standard   # MuJoCo suite, CrossQ
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import torch as th
 
 from sb3_diffrep.benchmark.algorithms import ALGORITHMS
 from sb3_diffrep.benchmark.config import evaluate_kwargs
-from sb3_diffrep.benchmark.profiles import AD_HOC_PROFILE, PROFILES
-from sb3_diffrep.benchmark.runner import run_one
+from sb3_diffrep.benchmark.profiles import AD_HOC_PROFILE, PROFILES, Label, Profile
+from sb3_diffrep.benchmark.scheduler import RunTask, run_tasks
 from sb3_diffrep.benchmark.summary import summarize
 from sb3_diffrep.benchmark.throughput import throughput
+
+#: Budget of an env that is not in the profile, when ``--steps`` is not given.
+DEFAULT_STEPS = 100_000
 
 
 def build_parser() -> argparse.ArgumentParser:
     """:return: The benchmark's command-line parser"""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--profile", choices=list(PROFILES), help="a preset of envs, steps, seeds and evaluation")
-    parser.add_argument("--algos", nargs="+", choices=list(ALGORITHMS))
+    parser.add_argument("--profile", choices=list(PROFILES), help="a preset of envs, labels, budgets, seeds and evaluation")
+    parser.add_argument("--algos", nargs="+", choices=list(ALGORITHMS), help="algorithms, each with its own zoo entry")
+    labels = sorted({name for profile in PROFILES.values() for name in profile.labels or {}})
+    parser.add_argument("--labels", nargs="+", choices=labels, help="a subset of the profile's labels (--profile standard)")
     parser.add_argument("--envs", nargs="+")
-    parser.add_argument("--steps", type=int, help="env steps per run (overrides the profile's per-env budgets)")
+    parser.add_argument("--steps", type=int, help="env steps per run (overrides the profile's budgets)")
     parser.add_argument("--seeds", type=int, help="number of seeds (0 .. K-1)")
     parser.add_argument("--eval-freq", type=int)
     parser.add_argument("--eval-episodes", type=int)
     parser.add_argument("--window", type=int, help="env steps of the final window of the paper's statistic")
     parser.add_argument("--out", default="benchmark_results")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default; with --jobs > 1: 1)")
+    parser.add_argument("--jobs", type=int, default=1, help="runs at a time, each in its own worker process")
+    parser.add_argument("--checkpoint-freq", type=int, default=5000, help="env steps between run checkpoints (0: none)")
+    parser.add_argument("--checkpoint-dir", help="folder of the run checkpoints (default: <out>/checkpoints)")
     parser.add_argument("--throughput", action="store_true", help="measure env steps/s side by side instead")
     parser.add_argument("--warmup", type=int, default=300, help="throughput mode: untimed env steps first")
     parser.add_argument("--rounds", type=int, default=3, help="throughput mode: alternating rounds")
@@ -75,60 +89,93 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def select_labels(args: argparse.Namespace, profile: Profile, parser: argparse.ArgumentParser) -> dict[str, Label]:
+    """
+    :return: Run label → what it trains: the profile's labels (``--labels`` picks some), or one label per algorithm
+        of ``--algos`` (default: the profile's ``algos``) named by ``--diffrep-name``/``--baseline-suffix``; the
+        ``--diffrep-kwargs``/``--baseline-kwargs`` go over the DiffRepSAC/other labels' entries
+    """
+    diffrep, baseline = evaluate_kwargs(args.diffrep_kwargs), evaluate_kwargs(args.baseline_kwargs)
+    if profile.labels is not None and not args.algos:
+        if args.diffrep_name != "diffrep_sac" or args.baseline_suffix:
+            parser.error(f"--profile {args.profile} names its labels: --diffrep-name/--baseline-suffix go with --algos")
+        unknown = set(args.labels or ()) - set(profile.labels)
+        if unknown:
+            parser.error(f"--profile {args.profile} has no labels {sorted(unknown)}")
+        chosen = {name: profile.labels[name] for name in args.labels or profile.labels}
+    elif args.labels:
+        parser.error("--labels selects among a profile's labels (--profile standard), not with --algos")
+    else:
+        algos = args.algos or list(profile.algos)
+        chosen = {args.diffrep_name if algo == "diffrep_sac" else algo + args.baseline_suffix: Label(algo) for algo in algos}
+        if len(chosen) < len(algos):
+            parser.error(f"--diffrep-name {args.diffrep_name!r} is also the label of a baseline")
+    return {
+        name: dataclasses.replace(
+            label, overrides={**label.overrides, **(diffrep if label.algo == "diffrep_sac" else baseline)}
+        )
+        for name, label in chosen.items()
+    }
+
+
+def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Label]) -> list[RunTask]:
+    """
+    :return: The runs: every (env, label, seed) the profile runs (an env given with ``--envs`` that is not in the
+        profile runs every label), with the profile's budget of (env, label) unless ``--steps`` is given
+    """
+    out = Path(args.out)
+    checkpoint_root = Path(args.checkpoint_dir) if args.checkpoint_dir else out / "checkpoints"
+    tasks = []
+    for env_id in args.envs or list(profile.envs):
+        for name, label in labels.items():
+            budget = profile.budget(name, env_id) if env_id in profile.envs else DEFAULT_STEPS
+            if budget is None:
+                continue
+            for seed in range(args.seeds if args.seeds is not None else profile.seeds):
+                tasks.append(
+                    RunTask(
+                        name,
+                        label,
+                        env_id,
+                        seed,
+                        args.steps or budget,
+                        args.eval_freq or profile.eval_freq,
+                        args.eval_episodes or profile.eval_episodes,
+                        out,
+                        checkpoint_root,
+                        args.checkpoint_freq,
+                    )
+                )
+    return tasks
+
+
 def main(argv: list[str] | None = None) -> None:
     """
     ``python -m sb3_diffrep.benchmark [options]`` (see the module docstring).
 
     :param argv: Command line without the program name (default: ``sys.argv[1:]``)
+    :raises SystemExit: After the summary, if runs failed
     """
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.threads > 0:
         th.set_num_threads(args.threads)
-
     if args.throughput:
+        algos = args.algos or list(ALGORITHMS)
+        steps = args.steps or 300
         print(
             throughput(
-                args.algos or list(ALGORITHMS),
-                args.envs or ["HalfCheetah-v5"],
-                args.steps or 300,
-                args.warmup,
-                args.rounds,
-                evaluate_kwargs(args.diffrep_kwargs),
+                algos, args.envs or ["HalfCheetah-v5"], steps, args.warmup, args.rounds, evaluate_kwargs(args.diffrep_kwargs)
             )
         )
         return
-
     profile = PROFILES[args.profile] if args.profile else AD_HOC_PROFILE
-    envs = {env: args.steps or profile.envs.get(env, 100_000) for env in (args.envs or list(profile.envs))}
-    if not envs:
+    if not (args.envs or profile.envs):
         parser.error("give --envs or --profile")
-    algos = args.algos or list(profile.algos)
-    labels = {args.diffrep_name if algo == "diffrep_sac" else algo + args.baseline_suffix: algo for algo in algos}
-    if len(labels) < len(algos):
-        parser.error(f"--diffrep-name {args.diffrep_name!r} is also the label of a baseline")
-    overrides = {"diffrep_sac": evaluate_kwargs(args.diffrep_kwargs)}
-    baseline_overrides = evaluate_kwargs(args.baseline_kwargs)
-    seeds = range(args.seeds if args.seeds is not None else profile.seeds)
-    eval_freq = args.eval_freq or profile.eval_freq
-    out = Path(args.out)
-    tasks = [(env, label, seed) for env in envs for label in labels for seed in seeds]
-    from tqdm.rich import tqdm
-
-    with tqdm(total=len(tasks), desc="runs") as progress:
-        for env_id, label, seed in tasks:
-            csv_path = out / "runs" / env_id / label / f"seed{seed}.csv"
-            if not csv_path.with_suffix(".done").exists():  # finished runs are skipped; partial ones start over
-                algo = labels[label]
-                run_one(
-                    algo,
-                    env_id,
-                    seed,
-                    envs[env_id],
-                    eval_freq,
-                    args.eval_episodes or profile.eval_episodes,
-                    csv_path,
-                    overrides=overrides.get(algo, baseline_overrides),
-                )
-            progress.update(1)
-    print(summarize(out, list(envs), list(labels), args.window or profile.window))
+    labels = select_labels(args, profile, parser)
+    tasks = plan_tasks(args, profile, labels)
+    problems = run_tasks(tasks, jobs=args.jobs, threads=args.threads or 1)
+    envs = list(dict.fromkeys(task.env_id for task in tasks))
+    print(summarize(Path(args.out), envs, list(labels), args.window or profile.window))
+    if problems:
+        raise SystemExit(f"{len(problems)} run(s) did not finish:\n" + "\n".join(problems))

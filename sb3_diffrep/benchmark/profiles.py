@@ -1,14 +1,16 @@
-"""Named benchmark configurations: tasks and their budgets, seeds and the evaluation protocol."""
+"""Named benchmark configurations: what is trained (labels), on which tasks, for how long, and how it is evaluated."""
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Callable
 from typing import Any
 
+from stable_baselines3 import SAC
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from sb3_diffrep.benchmark.algorithms import ALGORITHMS
+from sb3_diffrep.benchmark.algorithms import ALGORITHMS, RunIntervalSAC
 from sb3_diffrep.benchmark.config import zoo_entry
 
 
@@ -22,6 +24,7 @@ class Label:
     :param entry: A function of the env id giving the raw YAML entry, instead of ``zoo_entry(algo, env_id)``
         (a module-level function, so that the label can be sent to worker processes)
     :param algorithm: The class, instead of ``ALGORITHMS[algo]``
+    :param drop_policy_kwargs: ``policy_kwargs`` keys removed from the preprocessed entry (the class default applies)
     :param overrides: Constructor arguments over the preprocessed entry (see
         :func:`~sb3_diffrep.benchmark.config.merge_kwargs`)
     :param description: What the label is, for the docs and the summary
@@ -30,6 +33,7 @@ class Label:
     algo: str
     entry: Callable[[str], dict[str, Any]] | None = None
     algorithm: type[OffPolicyAlgorithm] | None = None
+    drop_policy_kwargs: tuple[str, ...] = ()
     overrides: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False)
     description: str = ""
 
@@ -48,12 +52,15 @@ class Profile:
     """
     A named benchmark configuration.
 
-    :param envs: Gymnasium id → env steps per run
+    :param envs: Gymnasium id → env steps per run (the budget of every label without its own, see ``budgets``)
     :param seeds: Number of seeds (0 .. K-1)
-    :param eval_freq: Env steps between evaluations
+    :param eval_freq: Env steps between evaluations (and the last step of each run)
     :param eval_episodes: Deterministic episodes per evaluation
     :param window: Env steps of the final window of the paper's statistic
-    :param algos: Algorithms run when ``--algos`` is not given
+    :param algos: Algorithms run when neither ``--algos`` nor the profile's ``labels`` say otherwise
+    :param labels: Run label → what it trains; ``None``: the labels come from ``algos`` (and ``--algos``)
+    :param budgets: Run label → (Gymnasium id → env steps): the label runs on these envs of the profile only, with
+        these budgets; labels not listed run on every env with its ``envs`` budget
     """
 
     envs: dict[str, int]
@@ -62,10 +69,57 @@ class Profile:
     eval_episodes: int
     window: int
     algos: tuple[str, ...] = ("diffrep_sac", "sac", "tqc", "crossq")
+    labels: dict[str, Label] | None = None
+    budgets: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+
+    def budget(self, label: str, env_id: str) -> int | None:
+        """:return: The env steps of ``label`` on ``env_id`` (an env of the profile), ``None`` if it does not run there"""
+        if label in self.budgets:
+            return self.budgets[label].get(env_id)
+        return self.envs.get(env_id)
+
+
+def _sac_arguments() -> set[str]:
+    return set(inspect.signature(SAC.__init__).parameters) - {"self", "policy", "env", "policy_kwargs"}
+
+
+def sac_loop_entry(env_id: str) -> dict[str, Any]:
+    """
+    rl_zoo3's SAC entry for the task with DiffRepSAC's SAC loop: every SAC constructor argument the shipped
+    ``diffrep_sac`` entry sets (for the MuJoCo tasks ``learning_starts``, ``ent_coef``, ``target_update_interval``,
+    ``batch_size``, ``buffer_size``), read from the YAML; not its ``policy_kwargs`` (DiffRepSAC's networks).
+
+    :param env_id: Gymnasium id
+    :return: The raw entry
+    """
+    shipped = zoo_entry("diffrep_sac", env_id)
+    return {**zoo_entry("sac", env_id), **{key: value for key, value in shipped.items() if key in _sac_arguments()}}
 
 
 #: Seeds and evaluation of the CPU-sized profiles.
 _SHORT_PROFILE: dict[str, Any] = dict(seeds=3, eval_freq=2000, eval_episodes=5, window=4000, algos=("diffrep_sac", "sac"))
+
+#: The tasks of the standard profile.
+STANDARD_ENVS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5")
+
+#: The labels of the standard profile.
+STANDARD_LABELS: dict[str, Label] = {
+    "diffrep_sac": Label("diffrep_sac", description="DiffRepSAC, the shipped zoo entry"),
+    "sac_loop2024": Label(
+        "sac",
+        entry=sac_loop_entry,
+        algorithm=RunIntervalSAC,
+        description="SB3 SAC with DiffRepSAC's SAC loop (the shipped entry's SAC settings), target updates counted "
+        "over the run (RunIntervalSAC)",
+    ),
+    "sac": Label("sac", description="SB3 SAC, rl_zoo3's entry (-v4)"),
+    "crossq": Label(
+        "crossq",
+        drop_policy_kwargs=("net_arch",),
+        description="sb3-contrib CrossQ, rl_zoo3's entry without its net_arch: CrossQ's default critic (1024 wide)",
+    ),
+    "crossq_zoo": Label("crossq", description="sb3-contrib CrossQ, rl_zoo3's entry (2048-wide critic)"),
+}
 
 PROFILES: dict[str, Profile] = {
     # Sized for a 2-core CPU (about an hour for diffrep_sac and sac; tqc/crossq add to it).
@@ -85,6 +139,16 @@ PROFILES: dict[str, Profile] = {
         eval_freq=5000,
         eval_episodes=10,
         window=10_000,
+    ),
+    # The MuJoCo suite against SAC (zoo entry and DiffRepSAC's loop) and CrossQ (docs/benchmarks.md, "Standard profile").
+    "standard": Profile(
+        envs=dict.fromkeys(STANDARD_ENVS, 50_000),
+        seeds=3,
+        eval_freq=5000,
+        eval_episodes=10,
+        window=10_000,
+        labels=STANDARD_LABELS,
+        budgets={"crossq": dict.fromkeys(STANDARD_ENVS, 20_000), "crossq_zoo": {"HalfCheetah-v5": 20_000}},
     ),
 }
 

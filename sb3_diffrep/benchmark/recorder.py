@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import csv
 import resource
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,22 +33,69 @@ class EvalRecorder(BaseCallback):
     statistics are synced from the training env before each evaluation (as SB3's ``EvalCallback`` does). The success
     rate is that of the ``is_success`` info at episode ends (NaN for envs that report none).
 
+    ``wall_time_s`` is the wall-clock time since the run started, ``env_steps_per_s`` the env steps per second of
+    training time (evaluations and checkpoint writes excluded). A resumed run continues both from its checkpoint
+    (:meth:`state_dict`), so the time between that checkpoint and the interruption is not counted.
+
     :param eval_env: The evaluation env
     :param eval_freq: Env steps between evaluations
     :param n_episodes: Episodes per evaluation
-    :param writer: A ``csv.writer``
-    :param handle: The file it writes to (flushed after each row)
-    :param final_step: The run's last env step (``model.learn(final_step)``), always evaluated
+    :param csv_path: The CSV (rewritten from the rows so far when training starts, then one row per evaluation)
+    :param final_step: The run's last env step, always evaluated
+    :param state: A :meth:`state_dict` to continue from (a resumed run)
     """
 
-    def __init__(self, eval_env: VecEnv, eval_freq: int, n_episodes: int, writer: Any, handle: Any, final_step: int) -> None:
+    def __init__(
+        self,
+        eval_env: VecEnv,
+        eval_freq: int,
+        n_episodes: int,
+        csv_path: Path,
+        final_step: int,
+        state: dict[str, Any] | None = None,
+    ) -> None:
         super().__init__()
         self.eval_env, self.eval_freq, self.n_episodes = eval_env, eval_freq, n_episodes
-        self.writer, self.handle = writer, handle
-        self.final_step = final_step
-        self.train_time = 0.0
+        self.csv_path, self.final_step = csv_path, final_step
+        state = state or {"rows": [], "train_time": 0.0, "wall_time": 0.0}
+        self.rows: list[list[Any]] = [list(row) for row in state["rows"]]
+        self.train_time: float = state["train_time"]
         self._last = time.perf_counter()
-        self._start = self._last
+        self._start = self._last - state["wall_time"]
+        self._handle: Any = None
+        self._writer: Any = None
+
+    def state_dict(self) -> dict[str, Any]:
+        """:return: The rows so far and the time counters (call while :meth:`paused`)"""
+        return {"rows": [list(row) for row in self.rows], "train_time": self.train_time, "wall_time": self._now()}
+
+    def _now(self) -> float:
+        return time.perf_counter() - self._start
+
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        """Time spent inside is not training time (evaluations, checkpoint writes)."""
+        self.train_time += time.perf_counter() - self._last
+        try:
+            yield
+        finally:
+            self._last = time.perf_counter()
+
+    def _on_training_start(self) -> None:
+        self.csv_path.parent.mkdir(parents=True, exist_ok=True)
+        self._handle = self.csv_path.open("w", newline="")
+        self._writer = csv.writer(self._handle)
+        self._writer.writerows([CSV_FIELDS, *self.rows])
+        self._handle.flush()
+
+    def close(self) -> None:
+        """Close the CSV."""
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+
+    def _on_training_end(self) -> None:
+        self.close()
 
     def evaluate(self) -> tuple[list[float], float]:
         """:return: The episode returns and the success rate of one deterministic evaluation"""
@@ -68,16 +118,18 @@ class EvalRecorder(BaseCallback):
         return list(returns), float(np.mean(successes)) if successes else float("nan")  # type: ignore[arg-type]
 
     def _on_step(self) -> bool:
-        if self.num_timesteps % self.eval_freq == 0 or self.num_timesteps == self.final_step:
-            now = time.perf_counter()
-            self.train_time += now - self._last
+        evaluated = self.rows[-1][0] if self.rows else None
+        if self.num_timesteps == evaluated or (self.num_timesteps % self.eval_freq and self.num_timesteps != self.final_step):
+            return True
+        with self.paused():
+            wall_time = self._now()
             returns, success_rate = self.evaluate()
-            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-            row = [self.num_timesteps, float(np.mean(returns)), float(np.std(returns)), round(now - self._start, 2)]
-            row += [round(self.num_timesteps / self.train_time, 2), round(peak, 1), success_rate]
-            self.writer.writerow(row)
-            self.handle.flush()
-            self._last = time.perf_counter()
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        row = [self.num_timesteps, float(np.mean(returns)), float(np.std(returns)), round(wall_time, 2)]
+        row += [round(self.num_timesteps / max(self.train_time, 1e-9), 2), round(peak, 1), success_rate]
+        self.rows.append(row)
+        self._writer.writerow(row)
+        self._handle.flush()
         return True
 
 

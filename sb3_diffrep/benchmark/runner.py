@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-import csv
+import contextlib
+import dataclasses
+import fcntl
+import shutil
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -10,34 +14,89 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_diffrep.benchmark.config import ZooEntry, merge_kwargs, task_entry
-from sb3_diffrep.benchmark.envs import make_run_envs
+from sb3_diffrep.benchmark.envs import EVAL_SEED_OFFSET, make_run_envs
 from sb3_diffrep.benchmark.profiles import Label
-from sb3_diffrep.benchmark.recorder import CSV_FIELDS, EvalRecorder
+from sb3_diffrep.benchmark.recorder import EvalRecorder
+from sb3_diffrep.benchmark.resume import RunCheckpointCallback, latest_run_checkpoint
+from sb3_diffrep.benchmark.runinfo import RunInfo, describe_settings
 
 
-def build_run(
-    label: Label, env_id: str, seed: int, steps: int, overrides: dict[str, Any] | None = None
-) -> tuple[OffPolicyAlgorithm, VecEnv, ZooEntry]:
+class RunLockedError(RuntimeError):
+    """Another process is running the same run (same CSV)."""
+
+
+@dataclasses.dataclass
+class PreparedRun:
+    """The envs and the constructor arguments of a run, before its model exists."""
+
+    label: Label
+    entry: ZooEntry
+    env: VecEnv
+    eval_env: VecEnv
+    kwargs: dict[str, Any]
+    seed: int
+
+    def new_model(self) -> OffPolicyAlgorithm:
+        """:return: The model, built and seeded"""
+        return self.label.algorithm_class(self.entry.policy, self.env, seed=self.seed, **self.kwargs)
+
+    def settings(self) -> dict[str, Any]:
+        """:return: The effective settings, for the run's JSON"""
+        return {
+            "policy": self.entry.policy if isinstance(self.entry.policy, str) else self.entry.policy.__qualname__,
+            **self.kwargs,
+            "env_kwargs": self.entry.env_kwargs,
+            "frame_stack": self.entry.frame_stack,
+            "normalize": self.entry.normalize_kwargs if self.entry.normalize else False,
+        }
+
+
+def prepare_run(label: Label, env_id: str, seed: int, steps: int, overrides: dict[str, Any] | None = None) -> PreparedRun:
     """
-    The model and the evaluation env of a run: the label's entry with the task definition of the shipped entry
-    (:func:`~sb3_diffrep.benchmark.config.task_entry`), preprocessed as the zoo does (:class:`ZooEntry`), then the
-    label's and the caller's overrides. Short budgets: the warm-up (``learning_starts``) is capped at a quarter of
-    the run and the buffer at the run's length, for every algorithm alike.
+    The label's entry with the task definition of the shipped entry (:func:`~sb3_diffrep.benchmark.config.task_entry`),
+    preprocessed as the zoo does (:class:`~sb3_diffrep.benchmark.config.ZooEntry`); the label's dropped
+    ``policy_kwargs`` keys, then the label's and the caller's overrides. Short budgets: the warm-up
+    (``learning_starts``) is capped at a quarter of the run and the buffer at the run's length, for every algorithm
+    alike.
 
     :param label: What to train
     :param env_id: Gymnasium id
     :param seed: Seed of training (the evaluation env uses ``seed + 10_000``)
     :param steps: Env steps
     :param overrides: Constructor arguments over the label's
-    :return: ``(model, eval_env, entry)``
+    :return: The prepared run
     """
     entry = ZooEntry(label.algo, env_id, task_entry(label.raw_entry(env_id), env_id), n_timesteps=steps)
     env, eval_env = make_run_envs(entry, seed)
-    kwargs = merge_kwargs(merge_kwargs(entry.model_kwargs(env), label.overrides), overrides or {})
+    kwargs = entry.model_kwargs(env)
+    if label.drop_policy_kwargs and kwargs.get("policy_kwargs"):
+        kwargs["policy_kwargs"] = {k: v for k, v in kwargs["policy_kwargs"].items() if k not in label.drop_policy_kwargs}
+    kwargs = merge_kwargs(merge_kwargs(kwargs, label.overrides), overrides or {})
     kwargs["learning_starts"] = min(kwargs.get("learning_starts", 100), max(steps // 4, 1))
     kwargs["buffer_size"] = min(kwargs.get("buffer_size", 1_000_000), steps)
-    model = label.algorithm_class(entry.policy, env, seed=seed, **kwargs)
-    return model, eval_env, entry
+    return PreparedRun(label, entry, env, eval_env, kwargs, seed)
+
+
+def build_run(
+    label: Label, env_id: str, seed: int, steps: int, overrides: dict[str, Any] | None = None
+) -> tuple[OffPolicyAlgorithm, VecEnv, ZooEntry]:
+    """
+    :return: ``(model, eval_env, entry)`` of a new run (see :func:`prepare_run`)
+    """
+    prepared = prepare_run(label, env_id, seed, steps, overrides)
+    return prepared.new_model(), prepared.eval_env, prepared.entry
+
+
+@contextlib.contextmanager
+def _run_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on the file ``path`` (released by the OS if the process dies)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as error:
+            raise RunLockedError(f"{path}: the run is being run by another process") from error
+        yield
 
 
 def run_one(
@@ -49,9 +108,14 @@ def run_one(
     eval_episodes: int,
     csv_path: Path,
     overrides: dict[str, Any] | None = None,
+    checkpoint_dir: Path | None = None,
+    checkpoint_freq: int = 0,
 ) -> None:
     """
-    Train one (label, env, seed) and write its evaluation CSV; ``<csv>.done`` marks completion.
+    Train one (label, env, seed) and write its evaluation CSV and ``seed<k>.json``; ``<csv>.done`` marks completion.
+    With a ``checkpoint_dir``, a run that has a checkpoint there continues from it (:mod:`~sb3_diffrep.benchmark.resume`)
+    and, with ``checkpoint_freq > 0``, checkpoints every ``checkpoint_freq`` env steps; the folder is deleted when the
+    run finishes.
 
     :param algo: An algorithm name (its own YAML entry) or a :class:`~sb3_diffrep.benchmark.profiles.Label`
     :param env_id: Gymnasium id
@@ -61,13 +125,50 @@ def run_one(
     :param eval_episodes: Deterministic episodes per evaluation
     :param csv_path: Output CSV
     :param overrides: Constructor arguments replacing the entry's (see :func:`~sb3_diffrep.benchmark.config.merge_kwargs`)
+    :param checkpoint_dir: The run's checkpoint folder
+    :param checkpoint_freq: Env steps between checkpoints (0: none)
+    :raises RunLockedError: If another process is running it (``<checkpoint_dir>.lock``, else ``<csv>.lock``, is locked)
     """
     label = algo if isinstance(algo, Label) else Label(algo)
-    model, eval_env, entry = build_run(label, env_id, seed, steps, overrides)
-    csv_path.parent.mkdir(parents=True, exist_ok=True)
-    with csv_path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(CSV_FIELDS)
-        recorder = EvalRecorder(eval_env, eval_freq, eval_episodes, writer, handle, final_step=steps)
-        model.learn(steps, callback=[recorder, *entry.callbacks])
-    csv_path.with_suffix(".done").touch()
+    # The lock lives with the checkpoints (out of the results); without them, next to the CSV.
+    with _run_lock(checkpoint_dir.with_suffix(".lock") if checkpoint_dir is not None else csv_path.with_suffix(".lock")):
+        prepared = prepare_run(label, env_id, seed, steps, overrides)
+        description = _run_description(prepared, csv_path.parent.name, env_id, steps, eval_freq, eval_episodes)
+        saved = latest_run_checkpoint(checkpoint_dir) if checkpoint_dir is not None else None
+        model = saved.restore(prepared.env, prepared.eval_env) if saved is not None else prepared.new_model()
+        if model.num_timesteps > steps:
+            raise ValueError(f"The checkpoint {saved.path if saved else ''} is at step {model.num_timesteps} > {steps} steps")
+        recorder = EvalRecorder(
+            prepared.eval_env, eval_freq, eval_episodes, csv_path, steps, state=saved.extras["recorder"] if saved else None
+        )
+        info = RunInfo(csv_path.with_suffix(".json"), description)
+        info.start(model.num_timesteps)
+        callbacks = [recorder, *prepared.entry.callbacks]
+        if checkpoint_dir is not None and checkpoint_freq > 0:
+            callbacks.append(RunCheckpointCallback(checkpoint_dir, checkpoint_freq, recorder))
+        try:
+            model.learn(steps - model.num_timesteps, callback=callbacks, reset_num_timesteps=saved is None)
+        finally:
+            recorder.close()
+        csv_path.with_suffix(".done").touch()
+        info.finish()
+        if checkpoint_dir is not None:
+            shutil.rmtree(checkpoint_dir, ignore_errors=True)
+
+
+def _run_description(
+    prepared: PreparedRun, name: str, env_id: str, steps: int, eval_freq: int, eval_episodes: int
+) -> dict[str, Any]:
+    algorithm = prepared.label.algorithm_class
+    return {
+        "label": name,
+        "label_description": prepared.label.description,
+        "algorithm": f"{algorithm.__module__}.{algorithm.__qualname__}",
+        "env": env_id,
+        "seed": prepared.seed,
+        "eval_seed": prepared.seed + EVAL_SEED_OFFSET,
+        "steps": steps,
+        "eval_freq": eval_freq,
+        "eval_episodes": eval_episodes,
+        "settings": describe_settings(prepared.settings()),
+    }

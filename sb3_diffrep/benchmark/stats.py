@@ -21,3 +21,33 @@ def interquartile_mean_ci(values: np.ndarray, seed: int = 0) -> tuple[float, flo
 
     result = stats.bootstrap((values,), iqm, n_resamples=2000, confidence_level=0.95, method="percentile", random_state=seed)
     return float(iqm(values)), float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def interquartile_mean(values: np.ndarray, axis: int = 0) -> np.ndarray:
+    """:return: The interquartile mean (25% trimmed mean) along ``axis`` (the mean for fewer than 4 values)"""
+    from scipy import stats
+
+    return stats.trim_mean(values, 0.25, axis=axis)
+
+
+def area_under_curve(steps: np.ndarray, returns: np.ndarray) -> float:
+    """
+    Area under a learning curve, normalised: the trapezoid integral of the evaluation returns over env steps from the
+    first to the last evaluation, divided by that span. It is an average return over training (return units): higher
+    means better and earlier learning. A single evaluation gives its return.
+
+    :param steps: Env steps of the evaluations
+    :param returns: Evaluation returns
+    :return: The normalised area
+    """
+    if len(steps) < 2:
+        return float(returns[0])
+    from scipy.integrate import trapezoid
+
+    return float(trapezoid(returns, steps) / (steps[-1] - steps[0]))
+
+
+def steps_to_reach(steps: np.ndarray, curve: np.ndarray, target: float) -> int | None:
+    """:return: The first evaluation step at which ``curve`` is >= ``target``, ``None`` if it never is"""
+    reached = np.flatnonzero(curve >= target)
+    return int(steps[reached[0]]) if len(reached) else None

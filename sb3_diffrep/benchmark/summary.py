@@ -1,19 +1,40 @@
-"""The benchmark's report: a markdown summary and learning-curve plots from the run CSVs."""
+"""
+The benchmark's report: ``summary.md`` and learning-curve plots from the run CSVs.
+
+Per env, one row per label (its finished seeds):
+
+* **final return**: the evaluation at the last step, mean ± std over seeds; **IQM [95% CI]**: its interquartile mean
+  with a percentile-bootstrap interval (>= 3 seeds);
+* **AUC**: per seed, the trapezoid area under the evaluation curve from the first to the last evaluation divided by
+  that span (an average return over training, :func:`~sb3_diffrep.benchmark.stats.area_under_curve`), mean ± std;
+* **steps to SAC's final**: the first evaluation step at which the label's IQM over seeds reaches the final-return IQM
+  of the ``sac`` label ("not reached" otherwise; "–" without ``sac`` runs);
+* **last-window mean**: the paper's statistic (per seed, the mean of the evaluations in the last ``window`` env steps);
+* **env steps/s** (training time only) and its ratio to ``sac``.
+
+Plots: ``curves_<env>.png`` against env steps, ``curves_<env>_wallclock.png`` against wall-clock time (mean over seeds
+of the time of each evaluation). Wall-clock curves compare algorithms only when every run had a core to itself
+(e.g. ``--jobs 2`` on 2 cores and nothing else running). A settings section lists each label's effective settings
+and the commits its runs ran on (from the runs' ``seed<k>.json``).
+"""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from sb3_diffrep.benchmark.recorder import load_runs
-from sb3_diffrep.benchmark.stats import interquartile_mean_ci
+from sb3_diffrep.benchmark.stats import area_under_curve, interquartile_mean, interquartile_mean_ci, steps_to_reach
 
 _TABLE_HEADER = [
-    "| algorithm | seeds | final return | IQM [95% CI] | last-window mean | env steps/s | × SAC |",
-    "|---|---|---|---|---|---|---|",
+    "| algorithm | seeds | env steps | final return | IQM [95% CI] | AUC | steps to SAC's final | last-window mean "
+    "| env steps/s | × SAC |",
+    "|---|---|---|---|---|---|---|---|---|---|",
 ]
+_WALL_CLOCK_NOTE = "wall-clock curves compare algorithms only if every run had a CPU core to itself"
 
 
 def _labels_found(out: Path, env_id: str, algos: list[str]) -> list[str]:
@@ -24,14 +45,17 @@ def _labels_found(out: Path, env_id: str, algos: list[str]) -> list[str]:
     return [*algos, *sorted(path.name for path in folder.iterdir() if path.is_dir() and path.name not in algos)]
 
 
-def _plot_curves(axis: Any, runs: list[np.ndarray], label: str) -> None:
-    """Mean ± std over seeds of the evaluation return, on the evaluation steps all seeds have."""
+def _common(runs: list[np.ndarray], field: str) -> tuple[np.ndarray, np.ndarray]:
+    """:return: The evaluation steps all seeds have, and ``field`` on them (seeds × evaluations)"""
     length = min(len(run) for run in runs)
-    steps = runs[0]["step"][:length]
-    curves = np.stack([run["eval_return_mean"][:length] for run in runs])
+    return runs[0]["step"][:length], np.stack([run[field][:length] for run in runs])
+
+
+def _plot(axis: Any, x: np.ndarray, curves: np.ndarray, label: str) -> None:
+    """Mean ± std over seeds."""
     mean, std = curves.mean(axis=0), curves.std(axis=0)
-    axis.plot(steps, mean, label=label)
-    axis.fill_between(steps, mean - std, mean + std, alpha=0.2)
+    axis.plot(x, mean, label=label)
+    axis.fill_between(x, mean - std, mean + std, alpha=0.2)
 
 
 def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
@@ -40,9 +64,8 @@ def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     for label, runs in runs_by_label.items():
         if "eval_success_rate" not in runs[0].dtype.names or np.all(np.isnan(runs[0]["eval_success_rate"])):
             continue
-        length = min(len(run) for run in runs)
-        rates = np.stack([run["eval_success_rate"][:length] for run in runs])
-        rows[label] = (runs[0]["step"][:length], rates.mean(axis=0), rates.std(axis=0))
+        steps, rates = _common(runs, "eval_success_rate")
+        rows[label] = (steps, rates.mean(axis=0), rates.std(axis=0))
     if not rows:
         return []
     steps = max((row[0] for row in rows.values()), key=len)
@@ -54,44 +77,72 @@ def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     return ["", *lines]
 
 
-def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any) -> list[str]:
-    """The markdown of one env (and its ``curves_<env>.png``)."""
-    lines = [f"## {env_id}", "", *_TABLE_HEADER]
-    speeds: dict[str, float] = {}
-    figure, axis = plt.subplots(figsize=(6, 4))
-    rows = []
-    runs_by_label = {}
-    for algo in _labels_found(out, env_id, algos):
-        runs = load_runs(out, env_id, algo)
-        if not runs:
+def _row(label: str, runs: list[np.ndarray], window: int, sac_final: float | None, speeds: dict[str, float]) -> str:
+    """One label's row of the env table."""
+    final = np.array([run["eval_return_mean"][-1] for run in runs])
+    windowed = np.array([run["eval_return_mean"][run["step"] > run["step"][-1] - window].mean() for run in runs])
+    auc = np.array([area_under_curve(run["step"], run["eval_return_mean"]) for run in runs])
+    iqm_text = "–"
+    if len(runs) >= 3:
+        iqm, low, high = interquartile_mean_ci(final)
+        iqm_text = f"{iqm:.1f} [{low:.1f}, {high:.1f}]"
+    reach = "–"
+    if sac_final is not None:
+        steps, curves = _common(runs, "eval_return_mean")
+        reached = steps_to_reach(steps, interquartile_mean(curves), sac_final)
+        reach = "not reached" if reached is None else str(reached)
+    budgets = "/".join(str(int(step)) for step in sorted({int(run["step"][-1]) for run in runs}))
+    ratio = f"{speeds[label] / speeds['sac']:.2f}" if "sac" in speeds else "–"
+    return (
+        f"| {label} | {len(runs)} | {budgets} | {final.mean():.1f} ± {final.std():.1f} | {iqm_text} | "
+        f"{auc.mean():.1f} ± {auc.std():.1f} | {reach} | {windowed.mean():.1f} ± {windowed.std():.1f} | "
+        f"{speeds[label]:.1f} | {ratio} |"
+    )
+
+
+def _settings_section(out: Path, env_id: str, labels: list[str]) -> list[str]:
+    """Each label's effective settings and the commits of its runs (from ``seed<k>.json``)."""
+    lines = []
+    for label in labels:
+        infos = [json.loads(path.read_text()) for path in sorted((out / "runs" / env_id / label).glob("seed*.json"))]
+        infos = [info for info in infos if info.get("finished")]
+        if not infos:
             continue
-        runs_by_label[algo] = runs
-        final = np.array([run["eval_return_mean"][-1] for run in runs])
-        windowed = np.array([run["eval_return_mean"][run["step"] > run["step"][-1] - window].mean() for run in runs])
-        speeds[algo] = float(np.mean([run["env_steps_per_s"][-1] for run in runs]))
-        iqm_text = "–"
-        if len(runs) >= 3:
-            iqm, low, high = interquartile_mean_ci(final)
-            iqm_text = f"{iqm:.1f} [{low:.1f}, {high:.1f}]"
-        rows.append((algo, len(runs), final, iqm_text, windowed))
-        _plot_curves(axis, runs, algo)
-    for algo, n_seeds, final, iqm_text, windowed in rows:
-        ratio = f"{speeds[algo] / speeds['sac']:.2f}" if "sac" in speeds else "–"
-        lines.append(
-            f"| {algo} | {n_seeds} | {final.mean():.1f} ± {final.std():.1f} | {iqm_text} | "
-            f"{windowed.mean():.1f} ± {windowed.std():.1f} | {speeds[algo]:.1f} | {ratio} |"
+        commits = sorted(
+            {f"{s['commit'] or 'unknown'}{' (dirty)' if s['dirty'] else ''}" for i in infos for s in i["sessions"]}
         )
+        settings = ", ".join(f"{key}={value}" for key, value in infos[0]["settings"].items())
+        lines.append(f"- **{label}**: `{infos[0]['algorithm']}`, {settings}; commits: {', '.join(commits)}")
+    return ["", "Settings (seed 0's; every seed has the same) and commits:", "", *lines] if lines else []
+
+
+def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any) -> list[str]:
+    """The markdown of one env (and its two plots)."""
+    runs_by_label = {label: runs for label in _labels_found(out, env_id, algos) if (runs := load_runs(out, env_id, label))}
+    speeds = {label: float(np.mean([run["env_steps_per_s"][-1] for run in runs])) for label, runs in runs_by_label.items()}
+    sac_final = None
+    if "sac" in runs_by_label:
+        sac_final = float(interquartile_mean(np.array([run["eval_return_mean"][-1] for run in runs_by_label["sac"]])))
+    lines = [f"## {env_id}", "", *_TABLE_HEADER]
+    lines += [_row(label, runs, window, sac_final, speeds) for label, runs in runs_by_label.items()]
     lines += _success_table(runs_by_label)
-    axis.set(xlabel="env steps", ylabel="evaluation return", title=env_id)
-    axis.legend()
-    figure.savefig(out / f"curves_{env_id}.png", bbox_inches="tight", dpi=120)
-    plt.close(figure)
-    return [*lines, ""]
+    lines += _settings_section(out, env_id, list(runs_by_label))
+    for suffix, field, xlabel in (("", "step", "env steps"), ("_wallclock", "wall_time_s", "wall-clock time (s)")):
+        figure, axis = plt.subplots(figsize=(6, 4))
+        for label, runs in runs_by_label.items():
+            _, curves = _common(runs, "eval_return_mean")
+            _plot(axis, _common(runs, field)[1].mean(axis=0), curves, label)
+        title = env_id if not suffix else f"{env_id}\n({_WALL_CLOCK_NOTE})"
+        axis.set(xlabel=xlabel, ylabel="evaluation return", title=title)
+        axis.legend()
+        figure.savefig(out / f"curves_{env_id}{suffix}.png", bbox_inches="tight", dpi=120)
+        plt.close(figure)
+    return [*lines, "", f"Curves: `curves_{env_id}.png`, `curves_{env_id}_wallclock.png` ({_WALL_CLOCK_NOTE}).", ""]
 
 
 def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
     """
-    Write ``summary.md`` and one ``curves_<env>.png`` per env; return the markdown.
+    Write ``summary.md`` and the plots of every env (see the module docstring); return the markdown.
 
     :param out: Results folder
     :param envs: Gymnasium ids
@@ -108,5 +159,6 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
     for env_id in envs:
         lines += _env_section(out, env_id, algos, window, plt)
     markdown = "\n".join(lines)
+    out.mkdir(parents=True, exist_ok=True)
     (out / "summary.md").write_text(markdown)
     return markdown

@@ -1,0 +1,147 @@
+"""
+Mid-run checkpoints of a benchmark run, so that a run killed at any point continues from its last checkpoint.
+
+A run checkpoint at env step ``t`` is two files in the run's checkpoint folder:
+
+* ``step_<t>.ckpt``: the project's exact-resume checkpoint (:func:`sb3_diffrep.checkpoint.save_checkpoint`: model,
+  replay buffer, random-number states, training env state);
+* ``step_<t>.run.pkl``: what the benchmark adds: the evaluation env's state
+  (:func:`sb3_diffrep.checkpoint.capture_env_state`) and the recorder's state (CSV rows so far, time counters).
+
+The ``.run.pkl`` is written first and both writes are atomic, so a checkpoint is complete once its ``.ckpt`` exists;
+on resume the newest complete, intact pair is used (a pair cut short by the interruption is ignored) and the two
+newest pairs are kept. Checkpoints are taken between two rollouts, after the gradient steps of step ``t`` and after
+the evaluation at ``t`` (when there is one), which is where ``learn(..., reset_num_timesteps=False)`` resumes, so the
+resumed run writes the same evaluations as an uninterrupted one. Not replayed on resume: the state of callbacks from
+the YAML entry (``callback:``), Ornstein-Uhlenbeck action noise (SB3 resets action noise at every ``learn`` call).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pickle
+import re
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import cloudpickle
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_diffrep.benchmark.recorder import EvalRecorder
+from sb3_diffrep.checkpoint import capture_env_state, load_checkpoint, read_checkpoint, restore_env_state, save_checkpoint
+
+_CHECKPOINT = re.compile(r"step_(\d+)\.ckpt")
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(descriptor, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _steps(folder: Path) -> list[int]:
+    """:return: The steps of the checkpoints in ``folder``, newest first"""
+    if not folder.is_dir():
+        return []
+    return sorted(
+        (int(match.group(1)) for path in folder.iterdir() if (match := _CHECKPOINT.fullmatch(path.name))), reverse=True
+    )
+
+
+def save_run_checkpoint(folder: Path, model: OffPolicyAlgorithm, recorder: EvalRecorder, keep_last: int = 2) -> Path:
+    """
+    Checkpoint a run (see the module docstring) and delete all but the ``keep_last`` newest checkpoints.
+
+    :param folder: The run's checkpoint folder
+    :param model: The model
+    :param recorder: The run's recorder (its evaluation env and state are saved with the model)
+    :param keep_last: Checkpoints kept
+    :return: The ``.ckpt`` written
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    step = model.num_timesteps
+    eval_env_state = capture_env_state(recorder.eval_env)
+    if not eval_env_state["captured"] or eval_env_state["skipped"]:
+        warnings.warn(f"Evaluation env state not fully captured ({eval_env_state['skipped']}): resumed evaluations may differ")
+    extras = {"recorder": recorder.state_dict(), "eval_env": eval_env_state}
+    _write_atomically(folder / f"step_{step}.run.pkl", cloudpickle.dumps(extras))
+    path = save_checkpoint(model, folder / f"step_{step}.ckpt")
+    for old in _steps(folder)[keep_last:]:
+        (folder / f"step_{old}.ckpt").unlink(missing_ok=True)
+        (folder / f"step_{old}.run.pkl").unlink(missing_ok=True)
+    return path
+
+
+@dataclasses.dataclass
+class RunCheckpoint:
+    """A complete run checkpoint found on disk."""
+
+    step: int
+    path: Path
+    extras: dict[str, Any]
+
+    def restore(self, env: VecEnv, eval_env: VecEnv) -> OffPolicyAlgorithm:
+        """
+        :param env: The run's training env, built anew
+        :param eval_env: The run's evaluation env, built anew (its state is restored in place)
+        :return: The model, ready for ``learn(remaining, reset_num_timesteps=False)``
+        """
+        model = load_checkpoint(self.path, env=env)
+        assert isinstance(model, OffPolicyAlgorithm)
+        if self.extras["eval_env"]["captured"]:
+            restore_env_state(eval_env, self.extras["eval_env"])
+        return model
+
+
+def latest_run_checkpoint(folder: Path) -> RunCheckpoint | None:
+    """:return: The newest complete and intact checkpoint in ``folder``, if any"""
+    for step in _steps(folder):
+        path, extras_path = folder / f"step_{step}.ckpt", folder / f"step_{step}.run.pkl"
+        try:
+            read_checkpoint(path)
+            extras = pickle.loads(extras_path.read_bytes())
+        except (OSError, ValueError, EOFError, pickle.UnpicklingError):
+            continue
+        return RunCheckpoint(step, path, extras)
+    return None
+
+
+class RunCheckpointCallback(BaseCallback):
+    """
+    Write a run checkpoint (:func:`save_run_checkpoint`) every ``save_freq`` env steps, between two rollouts.
+
+    :param folder: The run's checkpoint folder
+    :param save_freq: Env steps between checkpoints
+    :param recorder: The run's recorder
+    """
+
+    def __init__(self, folder: Path, save_freq: int, recorder: EvalRecorder) -> None:
+        super().__init__()
+        self.folder, self.save_freq, self.recorder = folder, save_freq, recorder
+        self._next_save = save_freq
+
+    def _on_training_start(self) -> None:
+        self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps < self._next_save:
+            return
+        with self.recorder.paused():
+            assert isinstance(self.model, OffPolicyAlgorithm)
+            save_run_checkpoint(self.folder, self.model, self.recorder)
+        self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
+
+    def _on_step(self) -> bool:
+        return True

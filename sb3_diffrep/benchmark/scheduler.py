@@ -1,0 +1,141 @@
+"""Running the (label, env, seed) runs of a benchmark: in this process, or in parallel worker processes."""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import sys
+import time
+import traceback
+from collections.abc import Iterator
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+from sb3_diffrep.benchmark.profiles import Label
+from sb3_diffrep.benchmark.runner import RunLockedError, run_one
+
+
+@dataclasses.dataclass(frozen=True)
+class RunTask:
+    """Everything one run needs (picklable: it is sent to worker processes)."""
+
+    name: str
+    label: Label
+    env_id: str
+    seed: int
+    steps: int
+    eval_freq: int
+    eval_episodes: int
+    out: Path
+    checkpoint_root: Path
+    checkpoint_freq: int
+    overrides: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False)
+
+    @property
+    def csv_path(self) -> Path:
+        """The run's CSV: ``<out>/runs/<env>/<label>/seed<k>.csv``."""
+        return self.out / "runs" / self.env_id / self.name / f"seed{self.seed}.csv"
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        """The run's checkpoint folder: ``<checkpoint root>/<env>/<label>/seed<k>``."""
+        return self.checkpoint_root / self.env_id / self.name / f"seed{self.seed}"
+
+    @property
+    def done(self) -> bool:
+        """Whether the run finished (``<csv>.done``)."""
+        return self.csv_path.with_suffix(".done").exists()
+
+    def __str__(self) -> str:
+        return f"{self.env_id} {self.name} seed {self.seed} ({self.steps} steps)"
+
+    def run(self) -> float:
+        """:return: Seconds the run took (from its checkpoint, if it resumed)"""
+        start = time.perf_counter()
+        run_one(
+            self.label,
+            self.env_id,
+            self.seed,
+            self.steps,
+            self.eval_freq,
+            self.eval_episodes,
+            self.csv_path,
+            overrides=self.overrides,
+            checkpoint_dir=self.checkpoint_dir,
+            checkpoint_freq=self.checkpoint_freq,
+        )
+        return time.perf_counter() - start
+
+
+def _worker(task: RunTask, threads: int, connection: Connection) -> None:
+    """Run ``task`` in this (worker) process and send ``("done", seconds)``, ``("locked", text)`` or ``("error", text)``."""
+    th.set_num_threads(threads)
+    try:
+        connection.send(("done", task.run()))
+    except RunLockedError as error:
+        connection.send(("locked", str(error)))
+    except Exception:
+        connection.send(("error", traceback.format_exc()))
+    finally:
+        connection.close()
+
+
+def _run_in_processes(todo: list[RunTask], jobs: int, threads: int) -> Iterator[tuple[RunTask, str, Any]]:
+    """
+    Run each task in its own process (spawned: no fork of a process that holds torch's thread pools), ``jobs`` at a
+    time. A fresh process per run keeps the peak-memory column the run's own.
+
+    :return: ``(task, status, value)`` as runs end: ``("done", seconds)``, ``("locked", text)`` or ``("error", text)``
+    """
+    context = multiprocessing.get_context("spawn")
+    pending, running = list(todo), {}
+    while pending or running:
+        while pending and len(running) < jobs:
+            task = pending.pop(0)
+            receiver, sender = context.Pipe(duplex=False)
+            process = context.Process(target=_worker, args=(task, threads, sender), name=str(task))
+            process.start()
+            sender.close()
+            running[process.sentinel] = (process, task, receiver)
+        for sentinel in wait(list(running)):
+            process, task, receiver = running.pop(sentinel)
+            process.join()
+            status, value = receiver.recv() if receiver.poll() else ("error", f"worker exited with code {process.exitcode}")
+            receiver.close()
+            yield task, status, value
+
+
+def run_tasks(tasks: list[RunTask], jobs: int = 1, threads: int = 1) -> list[str]:
+    """
+    Run the unfinished tasks (finished ones are skipped; a task with a checkpoint resumes from it).
+
+    :param tasks: The runs
+    :param jobs: Runs at a time, each in its own worker process (1: one after the other in this process)
+    :param threads: torch threads of each worker process
+    :return: One line per run that failed or is being run by another process (exceptions are reported, not raised;
+        ``KeyboardInterrupt`` and other ``BaseException`` stop everything)
+    """
+    todo = [task for task in tasks if not task.done]
+    print(f"{len(tasks) - len(todo)} of {len(tasks)} runs already finished; {len(todo)} to run with {jobs} job(s)", flush=True)
+    problems: list[str] = []
+    for i, (task, status, value) in enumerate(_run_here(todo) if jobs <= 1 else _run_in_processes(todo, jobs, threads), 1):
+        if status == "locked":
+            problems.append(f"{task}: being run by another process")
+        elif status == "error":
+            problems.append(f"{task}: {value.strip().splitlines()[-1]}")
+            print(value, file=sys.stderr, flush=True)
+        print(f"[{i}/{len(todo)}] {task}: " + (f"done in {value:.0f} s" if status == "done" else status.upper()), flush=True)
+    return problems
+
+
+def _run_here(todo: list[RunTask]) -> Iterator[tuple[RunTask, str, Any]]:
+    for task in todo:
+        try:
+            yield task, "done", task.run()
+        except RunLockedError as error:
+            yield task, "locked", str(error)
+        except Exception:
+            yield task, "error", traceback.format_exc()

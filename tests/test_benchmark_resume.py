@@ -1,0 +1,92 @@
+"""Benchmark runs interrupted at any point (kill -9, an exception) and resumed write an uninterrupted run's evaluations."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sb3_diffrep.benchmark.resume as resume_module
+from sb3_diffrep.benchmark import main
+from tests.helpers import TINY_POLICY_KWARGS
+
+EVAL_COLUMNS = ["step", "eval_return_mean", "eval_return_std"]
+TINY_DIFFREP = repr(dict(policy_kwargs=TINY_POLICY_KWARGS, batch_size=32, n_noise_levels=100))
+TINY_BASELINE = "dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)"
+
+
+def evaluations(out: Path, label: str, seed: int = 0, env_id: str = "Pendulum-v1") -> list[tuple[float, ...]]:
+    """The (step, mean, std) rows of a run's CSV."""
+    table = np.genfromtxt(out / "runs" / env_id / label / f"seed{seed}.csv", delimiter=",", names=True, ndmin=1)
+    return [tuple(float(row[column]) for column in EVAL_COLUMNS) for row in table]
+
+
+def arguments(out: Path, steps: int, checkpoint_freq: int, *extra: str) -> list[str]:
+    args = ["--envs", "Pendulum-v1", "--steps", str(steps), "--seeds", "1", "--eval-freq", "100", "--eval-episodes", "2"]
+    return [*args, "--checkpoint-freq", str(checkpoint_freq), "--threads", "1", "--out", str(out), *extra]
+
+
+def test_run_killed_by_sigkill_resumes_with_the_same_evaluations(tmp_path):
+    labels = ["--algos", "diffrep_sac", "--diffrep-kwargs", TINY_DIFFREP]
+    main(arguments(tmp_path / "uninterrupted", 600, 0, *labels))  # no checkpoints at all
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "sb3_diffrep.benchmark", *arguments(out, 600, 100, *labels)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    checkpoint = out / "checkpoints" / "Pendulum-v1" / "diffrep_sac" / "seed0" / "step_200.ckpt"
+    deadline = time.monotonic() + 120
+    while not checkpoint.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.kill(process.pid, signal.SIGKILL)  # mid-training, between the checkpoints at 200 and 300 (or later)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL and checkpoint.parent.is_dir()
+    assert not (out / "runs" / "Pendulum-v1" / "diffrep_sac" / "seed0.done").exists()
+    main(arguments(out, 600, 100, *labels))  # the same command again
+    assert evaluations(out, "diffrep_sac") == evaluations(tmp_path / "uninterrupted", "diffrep_sac")
+    assert [row[0] for row in evaluations(out, "diffrep_sac")] == [100, 200, 300, 400, 500, 600]
+    info = json.loads((out / "runs" / "Pendulum-v1" / "diffrep_sac" / "seed0.json").read_text())
+    assert info["finished"] and [session["from_step"] for session in info["sessions"]][:1] == [0]
+    assert len(info["sessions"]) == 2 and info["sessions"][1]["from_step"] >= 200
+    assert not checkpoint.parent.exists()  # a finished run's checkpoints are deleted
+
+
+class Interrupted(BaseException):
+    """Stands for a machine stop right after a checkpoint (a BaseException: nothing catches it)."""
+
+
+def test_standard_labels_interrupted_after_a_checkpoint_resume_exactly(tmp_path, monkeypatch):
+    # SB3 SAC with the run-wide target interval and sb3-contrib CrossQ resume from the project's checkpoints too
+    labels = ["--profile", "standard", "--labels", "sac_loop2024", "crossq", "--baseline-kwargs", TINY_BASELINE]
+    main(arguments(tmp_path / "uninterrupted", 350, 0, *labels))
+    interrupted: set[Path] = set()
+    save_checkpoint = resume_module.save_checkpoint
+
+    def save_then_stop(model, path):
+        written = save_checkpoint(model, path)
+        if model.num_timesteps == 200 and path.parent not in interrupted:
+            interrupted.add(path.parent)
+            raise Interrupted
+        return written
+
+    monkeypatch.setattr(resume_module, "save_checkpoint", save_then_stop)
+    out = tmp_path / "interrupted"
+    for _ in range(2):  # each call stops in one run: sac_loop2024, then crossq (sac_loop2024 resumes and finishes)
+        with pytest.raises(Interrupted):
+            main(arguments(out, 350, 100, *labels))
+    main(arguments(out, 350, 100, *labels, "--jobs", "2"))  # crossq resumes in a worker process
+    assert len(interrupted) == 2
+    for label in ("sac_loop2024", "crossq"):
+        assert evaluations(out, label) == evaluations(tmp_path / "uninterrupted", label)
+        assert [row[0] for row in evaluations(out, label)] == [100, 200, 300, 350]
+
+
+def test_parallel_jobs_give_the_sequential_results(tmp_path):
+    args = ["--algos", "sac", "--baseline-kwargs", TINY_BASELINE, "--seeds", "2"]
+    main([*arguments(tmp_path / "sequential", 200, 0), *args])
+    main([*arguments(tmp_path / "parallel", 200, 0), *args, "--jobs", "2"])
+    for seed in (0, 1):
+        assert evaluations(tmp_path / "parallel", "sac", seed) == evaluations(tmp_path / "sequential", "sac", seed)

@@ -1,0 +1,117 @@
+"""The standard profile: its runs and budgets, each label's settings, the SAC control, and the summary statistics."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import CrossQ
+from stable_baselines3 import SAC
+
+from sb3_diffrep.benchmark import CSV_FIELDS, PROFILES, summarize
+from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
+from sb3_diffrep.benchmark.cli import build_parser, plan_tasks, select_labels
+from sb3_diffrep.benchmark.runner import prepare_run
+from sb3_diffrep.benchmark.stats import area_under_curve
+from sb3_diffrep.diffrep_sac import DiffRepSAC
+
+ENVS = ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5"]
+
+
+def standard_tasks(*extra):
+    parser = build_parser()
+    args = parser.parse_args(["--profile", "standard", *extra])
+    profile = PROFILES["standard"]
+    return plan_tasks(args, profile, select_labels(args, profile, parser))
+
+
+def test_standard_profile_runs_and_budgets():
+    budgets = {(task.env_id, task.name): task.steps for task in standard_tasks()}
+    expected = {(env, label): 50_000 for env in ENVS for label in ("diffrep_sac", "sac_loop2024", "sac")}
+    expected |= {(env, "crossq"): 20_000 for env in ENVS} | {("HalfCheetah-v5", "crossq_zoo"): 20_000}
+    assert budgets == expected
+    tasks = standard_tasks()
+    assert len(tasks) == 3 * len(expected) and {task.seed for task in tasks} == {0, 1, 2}
+    assert {(task.eval_freq, task.eval_episodes, task.checkpoint_freq) for task in tasks} == {(5000, 10, 5000)}
+    assert {task.name for task in standard_tasks("--labels", "crossq_zoo", "sac", "--envs", "Hopper-v5")} == {"sac"}
+
+
+def settings(label, env_id="HalfCheetah-v5", steps=50_000):
+    prepared = prepare_run(PROFILES["standard"].labels[label], env_id, 0, steps)
+    return prepared, prepared.kwargs
+
+
+def test_standard_label_settings():
+    loop = dict(ent_coef="auto_0.1", target_update_interval=2, batch_size=256, learning_starts=12_500)  # warm-up capped
+    prepared, kwargs = settings("diffrep_sac")
+    assert prepared.label.algorithm_class is DiffRepSAC and loop.items() <= kwargs.items()
+    prepared, kwargs = settings("sac_loop2024")  # the shipped entry's SAC settings, read from the YAML
+    assert prepared.label.algorithm_class is RunIntervalSAC and loop.items() <= kwargs.items()
+    assert "policy_kwargs" not in kwargs
+    prepared, kwargs = settings("sac")
+    assert prepared.label.algorithm_class is SAC and kwargs["learning_starts"] == 10_000 and "ent_coef" not in kwargs
+    prepared, kwargs = settings("crossq", steps=20_000)
+    assert "net_arch" not in kwargs.get("policy_kwargs", {}) and kwargs["policy_delay"] == 3
+    assert kwargs["learning_starts"] == 5000
+    critic_widths = {layer.out_features for layer in prepared.new_model().critic.modules() if isinstance(layer, th.nn.Linear)}
+    assert critic_widths == {1024, 1}  # CrossQ's own default critic
+    prepared, kwargs = settings("crossq_zoo", steps=20_000)
+    assert prepared.label.algorithm_class is CrossQ and kwargs["policy_kwargs"]["net_arch"]["qf"] == [2048, 2048]
+    for label in PROFILES["standard"].labels:  # the shipped Ant-v5 entry's 27-dim observation for every algorithm
+        assert settings(label, "Ant-v5", 1000)[0].env.observation_space.shape == (27,)
+
+
+@pytest.mark.parametrize("interval", [1, 2, 3])
+def test_run_interval_sac_counts_target_updates_over_the_run(interval):
+    kwargs = dict(learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[8]), target_update_interval=interval)
+    model = RunIntervalSAC("MlpPolicy", "Pendulum-v1", seed=0, **kwargs)
+    model.learn(60)
+    moved = []
+    for _ in range(6):  # one gradient step per call, as at train_freq=1: SB3's SAC would move the targets every time
+        before = [parameter.clone() for parameter in model.critic_target.parameters()]
+        index = model._n_updates
+        model.train(1, batch_size=16)
+        changed = any(not th.equal(b, a) for b, a in zip(before, model.critic_target.parameters(), strict=True))
+        moved.append(changed)
+        assert changed == (index % interval == 0)
+    assert model.tau == 0.005 and sum(moved) == len(range(0, 6, interval))
+    # several gradient steps in one call: the same run-wide schedule
+    index = model._n_updates
+    model.train(interval + 1, batch_size=16)
+    assert model._n_updates == index + interval + 1 and model.tau == 0.005
+
+
+def write_run(out, env_id, label, seed, rows, info=None):
+    folder = out / "runs" / env_id / label
+    folder.mkdir(parents=True, exist_ok=True)
+    with (folder / f"seed{seed}.csv").open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(CSV_FIELDS)
+        for step, value, wall in rows:
+            writer.writerow([step, value, 0.0, wall, 100.0, 500.0, float("nan")])
+    (folder / f"seed{seed}.done").touch()
+    if info is not None:
+        (folder / f"seed{seed}.json").write_text(json.dumps(info))
+
+
+def test_summary_area_steps_to_sac_final_and_wall_clock_curves(tmp_path):
+    assert area_under_curve(np.array([10, 20, 40]), np.array([0.0, 10.0, 10.0])) == pytest.approx((50 + 200) / 30)
+    steps = [1000, 2000, 3000]
+    for seed in range(3):  # SAC's final IQM: 30
+        write_run(tmp_path, "Pendulum-v1", "sac", seed, zip(steps, [10.0, 20.0, 30.0], [1, 2, 3], strict=True))
+    session = {"commit": "abc123", "dirty": False, "from_step": 0}
+    info = {"finished": True, "algorithm": "x.Fast", "settings": {"batch_size": "256"}, "sessions": [session]}
+    for seed, curve in enumerate([[10.0, 31.0, 40.0], [10.0, 35.0, 50.0], [20.0, 30.0, 35.0]]):
+        write_run(tmp_path, "Pendulum-v1", "fast", seed, zip(steps, curve, [2, 4, 6], strict=True), info)
+    write_run(tmp_path, "Pendulum-v1", "slow", 0, zip(steps, [0.0, 5.0, 10.0], [3, 6, 9], strict=True))
+    summary = summarize(tmp_path, ["Pendulum-v1"], ["sac", "fast", "slow"], window=1000)
+    table = [line.split("|") for line in summary.splitlines() if line.startswith("| ")]
+    rows = {cells[1].strip(): [cell.strip() for cell in cells[2:-1]] for cells in table}
+    # columns: seeds, env steps, final, IQM, AUC, steps to SAC's final, last-window mean, env steps/s, × SAC
+    assert rows["sac"][1] == "3000" and rows["sac"][5] == "3000"
+    assert rows["fast"][5] == "2000"  # IQM over seeds at 2000: 31 >= 30
+    assert rows["slow"][5] == "not reached" and rows["slow"][4] == "5.0 ± 0.0"
+    assert "- **fast**: `x.Fast`, batch_size=256; commits: abc123" in summary
+    for name in ("curves_Pendulum-v1.png", "curves_Pendulum-v1_wallclock.png"):
+        assert (tmp_path / name).stat().st_size > 0
