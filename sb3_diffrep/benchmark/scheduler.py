@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
 import multiprocessing
+import os
+import signal
 import sys
 import time
 import traceback
@@ -16,6 +20,8 @@ import torch as th
 
 from sb3_diffrep.benchmark.profiles import Label
 from sb3_diffrep.benchmark.runner import RunLockedError, run_one
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,8 +76,23 @@ class RunTask:
         return time.perf_counter() - start
 
 
-def _worker(task: RunTask, threads: int, connection: Connection) -> None:
+def _die_with_parent(parent: int) -> None:
+    """
+    On Linux, have the kernel kill this worker when the command's process dies (``kill -9``, a crash), so that its run
+    stops with it and resumes from its checkpoint when the command is run again, instead of running on as an orphan.
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):  # not Linux: orphaned workers finish their run (the run lock keeps it single)
+        return
+    if os.getppid() != parent:  # the parent died before prctl
+        os._exit(1)
+
+
+def _worker(task: RunTask, threads: int, connection: Connection, parent: int) -> None:
     """Run ``task`` in this (worker) process and send ``("done", seconds)``, ``("locked", text)`` or ``("error", text)``."""
+    _die_with_parent(parent)
     th.set_num_threads(threads)
     try:
         connection.send(("done", task.run()))
@@ -96,7 +117,7 @@ def _run_in_processes(todo: list[RunTask], jobs: int, threads: int) -> Iterator[
         while pending and len(running) < jobs:
             task = pending.pop(0)
             receiver, sender = context.Pipe(duplex=False)
-            process = context.Process(target=_worker, args=(task, threads, sender), name=str(task))
+            process = context.Process(target=_worker, args=(task, threads, sender, os.getpid()), name=str(task))
             process.start()
             sender.close()
             running[process.sentinel] = (process, task, receiver)
