@@ -317,3 +317,24 @@ def test_checkpoints_of_format_1_still_load(env_id, name, steps, elapsed):
         assert env.unwrapped.data.time == pytest.approx(elapsed * env.unwrapped.dt)  # the MuJoCo state is restored
     model.learn(20, reset_num_timesteps=False)
     assert model.num_timesteps == steps + 20
+
+
+def test_checkpoint_loads_when_rl_zoo3_patched_time_limit(monkeypatch):
+    """rl_zoo3 replaces gymnasium's TimeLimit by a subclass on import; a checkpoint written without it still loads."""
+    import gymnasium
+
+    class PatchedTimeLimit(gymnasium.wrappers.TimeLimit):
+        pass
+
+    monkeypatch.setattr(gymnasium.wrappers, "TimeLimit", PatchedTimeLimit)
+    model = load_checkpoint(DATA / "checkpoint_format1_pendulum.ckpt", env="Pendulum-v1")
+    env = model.env.envs[0]
+    assert any(isinstance(layer, PatchedTimeLimit) for layer in _wrapper_chain(env))
+    assert env.get_wrapper_attr("_elapsed_steps") == 80
+
+
+def _wrapper_chain(env):
+    layers = [env]
+    while hasattr(layers[-1], "env"):
+        layers.append(layers[-1].env)
+    return layers

@@ -94,7 +94,7 @@ def _layers(env: gym.Env) -> list[gym.Env]:
 
 
 def _capture_layer(layer: Any, skipped: list[str], where: str) -> dict[str, Any]:
-    state: dict[str, Any] = {"class": type(layer).__qualname__, "attributes": {}}
+    state: dict[str, Any] = {"class": type(layer).__qualname__, "bases": _class_names(layer), "attributes": {}}
     physics: dict[str, np.ndarray] = {}
     for name, value in vars(layer).items():
         if _is_mujoco(value, "MjData"):
@@ -110,8 +110,17 @@ def _capture_layer(layer: Any, skipped: list[str], where: str) -> dict[str, Any]
     return state
 
 
+def _class_names(layer: Any) -> list[str]:
+    """Names of the layer's class and its bases, up to (not including) ``gym.Wrapper`` / ``gym.Env``."""
+    generic = {"Wrapper", "Env", "Generic", "object", "RecordConstructorArgs"}
+    return [cls.__qualname__ for cls in type(layer).__mro__ if cls.__qualname__ not in generic]
+
+
 def _restore_layer(layer: Any, state: dict[str, Any], where: str) -> None:
-    if type(layer).__qualname__ != state["class"]:
+    # The same class, or one derived from the other: rl_zoo3 replaces gymnasium's TimeLimit by a subclass
+    # (PatchedTimeLimit) when it is imported, so one run may write what another, without the zoo, reads.
+    ours = _class_names(layer)
+    if state["class"] not in ours and type(layer).__qualname__ not in state.get("bases", [state["class"]]):
         raise ValueError(f"Environment layer {where} is a {type(layer).__qualname__}, the checkpoint holds a {state['class']}")
     vars(layer).update(state["attributes"])
     physics = state.get("mujoco_state", {})
