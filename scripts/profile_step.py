@@ -37,6 +37,15 @@ def compile_modules(model: DiffRepSAC) -> None:
             module.compile(dynamic=False)
 
 
+def count_flops(model) -> float:
+    """:return: Floating-point operations of one gradient step (torch's FlopCounterMode: matmuls and convolutions), in MFLOP"""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        model.train(gradient_steps=1, batch_size=256)
+    return counter.get_total_flops() / 1e6
+
+
 def time_steps(model, n: int) -> float:
     start = time.perf_counter()
     model.train(gradient_steps=n, batch_size=256)
@@ -52,6 +61,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--no-sac", action="store_true")
     parser.add_argument("--compile", action="store_true", help="also time each config with compile_modules() applied")
+    parser.add_argument("--flops", action="store_true", help="print each config's MFLOP per gradient step instead of timing")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     names = ([] if args.no_sac else ["sac"]) + args.configs
@@ -63,6 +73,11 @@ def main() -> None:
             models[f"{name} compiled"] = build("diffrep_sac", args.env, eval(name))
             compile_modules(models[f"{name} compiled"])
         names = list(models)
+    if args.flops:
+        for name, model in models.items():
+            time_steps(model, 2)
+            print(f"{count_flops(model):8.1f} MFLOP/gradient step  {name}")
+        return
     times: dict[str, list[float]] = {name: [] for name in names}
     for model in models.values():
         time_steps(model, 10)  # warm-up
