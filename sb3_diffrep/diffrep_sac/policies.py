@@ -76,6 +76,17 @@ def _critic_arch(critic_net_arch: list[int] | None, net_arch: list[int] | dict[s
     return _check_arch("policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, False)
 
 
+def _check_psi_routing(psi_target_mode: Any, critic_trains_psi: Any) -> tuple[str, bool]:
+    """:return: ``(psi_target_mode, critic_trains_psi)``, checked alone and together"""
+    mode = check_choice("psi_target_mode", psi_target_mode, PSI_TARGET_MODES)
+    if check_bool("critic_trains_psi", critic_trains_psi) and mode == "ema":
+        raise ValueError(
+            "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the Polyak "
+            "copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
+        )
+    return mode, bool(critic_trains_psi)
+
+
 def _resolve_psi_dim(psi_dim: int | None, feature_dim: int | None) -> int:
     """``psi_dim``, or its deprecated name ``feature_dim``, or 256."""
     if feature_dim is not None:
@@ -397,8 +408,7 @@ class DiffRepSACPolicy(SACPolicy):
         self.representation_activation_fn = representation_activation_fn
         self.score_model, self.noise_embedding, self.noise_embedding_dim = score_model, noise_embedding, noise_embedding_dim
         self.reward_head = bool(reward_head)
-        self.psi_target_mode = check_choice("psi_target_mode", psi_target_mode, PSI_TARGET_MODES)
-        self.critic_trains_psi = check_bool("critic_trains_psi", critic_trains_psi)
+        self.psi_target_mode, self.critic_trains_psi = _check_psi_routing(psi_target_mode, critic_trains_psi)
         self.diffusion_target_keys = None if diffusion_target_keys is None else list(diffusion_target_keys)
         self.stacked_frames = stacked_frames
         self.representation_lr = representation_lr

@@ -2,9 +2,10 @@
 The Diff-SR settings of ``DiffRepSAC``, resolved (explicit argument > ``policy_kwargs`` entry > variant > library
 default) and validated in one place.
 
-Settings that a building block of :mod:`sb3_diffrep.common` receives and checks itself when the model is built
-(the noise schedule and its level count, ``noise_scale``, the UCB constants, the score model, the RFF kind, the
-noise embedding) are not checked again here: each value has exactly one check, with a message that names it.
+Settings that a building block receives and checks itself when the model is built are not checked again here:
+the noise schedule and its level count, ``noise_scale`` and the UCB constants (:mod:`sb3_diffrep.common`), and the
+settings the policy shares (``psi_target_mode``, ``critic_trains_psi``: ``DiffRepSACPolicy``). Each value has
+exactly one check, with a message that names it.
 """
 
 from __future__ import annotations
@@ -98,17 +99,10 @@ class DiffRepSettings:
             ortho_coef=check_coefficient("ortho_coef", self.ortho_coef),
             ucb_coef=check_coefficient("ucb_coef", self.ucb_coef),
             critic_loss_coef=check_positive("critic_loss_coef", self.critic_loss_coef),
-            psi_target_mode=check_choice("psi_target_mode", self.psi_target_mode, PSI_TARGET_MODES),
             psi_tau=None if self.psi_tau is None else check_fraction("psi_tau", self.psi_tau),
-            critic_trains_psi=check_bool("critic_trains_psi", self.critic_trains_psi),
             exploration_epsilon=check_fraction("exploration_epsilon", self.exploration_epsilon),
             temperature_loss=check_choice("temperature_loss", self.temperature_loss, TEMPERATURE_LOSSES),
         )
-        if checked["critic_trains_psi"] and checked["psi_target_mode"] == "ema":
-            raise ValueError(
-                "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the "
-                "Polyak copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
-            )
         for name, value in checked.items():
             object.__setattr__(self, name, value)
 
