@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 import sb3_diffrep.benchmark.resume as resume_module
-from sb3_diffrep.benchmark import main
+from sb3_diffrep.benchmark import main, zoo_entry
+from sb3_diffrep.benchmark.profiles import Label
+from sb3_diffrep.benchmark.runner import run_one
 from tests.helpers import TINY_POLICY_KWARGS
 
 EVAL_COLUMNS = ["step", "eval_return_mean", "eval_return_std"]
@@ -82,6 +84,34 @@ def test_standard_labels_interrupted_after_a_checkpoint_resume_exactly(tmp_path,
     for label in ("sac_loop2024", "crossq"):
         assert evaluations(out, label) == evaluations(tmp_path / "uninterrupted", label)
         assert [row[0] for row in evaluations(out, label)] == [100, 200, 300, 350]
+
+
+def normalized_pendulum_entry(env_id):
+    """The zoo's SAC Pendulum entry with VecNormalize (observations and rewards)."""
+    return {**zoo_entry("sac", env_id), "normalize": True}
+
+
+def test_normalized_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path, monkeypatch):
+    # the VecNormalize statistics of both envs travel with the checkpoint
+    label = Label("sac", entry=normalized_pendulum_entry, overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32))
+    run = dict(env_id="Pendulum-v1", seed=0, steps=300, eval_freq=100, eval_episodes=2)
+    run_one(label, **run, csv_path=tmp_path / "ref" / "seed0.csv")
+    save_checkpoint = resume_module.save_checkpoint
+
+    def save_then_stop(model, path):
+        save_checkpoint(model, path)
+        raise Interrupted
+
+    monkeypatch.setattr(resume_module, "save_checkpoint", save_then_stop)
+    resumed = dict(csv_path=tmp_path / "resumed" / "seed0.csv", checkpoint_dir=tmp_path / "ckpt", checkpoint_freq=200)
+    with pytest.raises(Interrupted):
+        run_one(label, **run, **resumed)
+    monkeypatch.undo()
+    run_one(label, **run, **resumed)
+    rows = [
+        np.genfromtxt(tmp_path / name / "seed0.csv", delimiter=",", names=True)[EVAL_COLUMNS] for name in ("ref", "resumed")
+    ]
+    assert rows[0].tolist() == rows[1].tolist() and len(rows[0]) == 3
 
 
 def test_parallel_jobs_give_the_sequential_results(tmp_path):
