@@ -113,12 +113,22 @@ def sample_diffrep_sac_params(trial: optuna.Trial, n_actions: int, n_envs: int, 
 
 
 class DiffRepExperimentManager(ExperimentManager):
-    """The zoo's ExperimentManager, telling the DiffRepSAC sampler which ``policy_kwargs`` the YAML entry has."""
+    """
+    The zoo's ExperimentManager, telling the DiffRepSAC sampler which ``policy_kwargs`` the YAML entry has, and
+    evaluating on the YAML entry's ``env_kwargs`` when no ``--eval-env-kwargs`` are given (rl_zoo3 2.9 binds the eval
+    env's kwargs before it reads the entry, so e.g. the 27-dim ``Ant-v5`` entry was evaluated on the 105-dim Ant).
+    """
 
     def objective(self, trial: optuna.Trial) -> float:
         if self.algo == ALGO_NAME:
             _yaml_policy_kwargs.set(dict(self._hyperparams.get("policy_kwargs") or {}))
         return super().objective(trial)
+
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, Any, Any]:
+        processed = super()._preprocess_hyperparams(hyperparams)
+        if self._eval_env_kwargs_args is None:
+            self.eval_env_kwargs = self.env_kwargs
+        return processed
 
 
 def register() -> None:

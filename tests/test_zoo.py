@@ -202,3 +202,26 @@ def test_wheel_ships_the_yaml(tmp_path):
     code = "import sys; sys.path.insert(0, sys.argv[1]); import sb3_diffrep.zoo as z; print(z.shipped_config_path())"
     out = subprocess.run([sys.executable, "-c", code, str(target)], check=True, capture_output=True, text=True, cwd=tmp_path)
     assert out.stdout.strip() == str(target / "sb3_diffrep" / "zoo_hyperparams" / "diffrep_sac.yml")
+
+
+@pytest.mark.parametrize("eval_env_kwargs, eval_dim", [(None, 27), ({"include_cfrc_ext_in_observation": True}, 105)])
+def test_eval_env_takes_the_entry_env_kwargs(tmp_path, eval_env_kwargs, eval_dim):
+    """The Ant-v5 entry trains on the 27-dim Ant; the zoo's evaluation env must see the same task unless told otherwise."""
+    import argparse
+
+    from sb3_diffrep.zoo import DiffRepExperimentManager, register
+
+    register()
+    manager = DiffRepExperimentManager(
+        argparse.Namespace(),
+        ALGO_NAME,
+        "Ant-v5",
+        str(tmp_path),
+        eval_env_kwargs=eval_env_kwargs,
+        config=str(shipped_config_path()),
+        verbose=0,
+    )
+    hyperparams, _ = manager.read_hyperparameters()
+    manager._preprocess_hyperparams(hyperparams)
+    assert manager.create_envs(1, no_log=True).observation_space.shape == (27,)
+    assert manager.create_envs(1, eval_env=True, no_log=True).observation_space.shape == (eval_dim,)
