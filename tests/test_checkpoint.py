@@ -338,3 +338,19 @@ def _wrapper_chain(env):
     while hasattr(layers[-1], "env"):
         layers.append(layers[-1].env)
     return layers
+
+
+def test_vec_normalize_state_is_captured_without_warning(tmp_path):
+    """VecNormalize's class_attributes (its class's members, rebuilt with it) are no state: nothing is skipped."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")]))
+    model = DiffRepSAC("MlpPolicy", env, **tiny_kwargs(learning_starts=20))
+    model.learn(30)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        path = save_checkpoint(model, tmp_path / "normalized.ckpt")
+    manifest, _ = read_checkpoint(path)
+    assert manifest["env_captured"] and manifest["skipped"] == []
+    loaded = load_checkpoint(path, env=VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")])))
+    np.testing.assert_array_equal(loaded.get_vec_normalize_env().obs_rms.mean, env.obs_rms.mean)

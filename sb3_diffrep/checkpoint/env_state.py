@@ -33,7 +33,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 # Links to the next layer (captured on its own).
-_LINK_ATTRIBUTES = frozenset({"env", "_env", "venv"})
+# ``class_attributes``: SB3's VecEnvWrapper keeps its class's members there (``inspect.getmembers``), rebuilt with it.
+_LINK_ATTRIBUTES = frozenset({"env", "_env", "venv", "class_attributes"})
 # Render handles that envs rebuild when they render.
 _RENDER_ATTRIBUTES = frozenset({"mujoco_renderer", "viewer", "_viewers", "renderer"})
 _MUJOCO_RENDERING_MODULE = "gymnasium.envs.mujoco.mujoco_rendering"
