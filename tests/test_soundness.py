@@ -312,3 +312,12 @@ def test_load_model_saved_by_0_1():
     model.learn(60, reset_num_timesteps=False)
     with pytest.warns(DeprecationWarning):
         assert model.noise_schedule_name == "vp"
+
+
+def test_policy_only_save_with_a_representation_lr_schedule(tmp_path):
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", representation_lr=lambda progress: 1e-3 * progress, **tiny_kwargs())
+    model.policy.save(tmp_path / "policy.pth")
+    loaded = DiffRepSACPolicy.load(tmp_path / "policy.pth")
+    assert loaded.representation_lr == pytest.approx(1e-3)
+    obs = th.as_tensor(np.zeros((1, 3), np.float32))
+    assert th.equal(loaded.actor(obs, deterministic=True), model.actor(obs, deterministic=True))

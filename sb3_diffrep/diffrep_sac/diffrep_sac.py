@@ -273,11 +273,9 @@ class DiffRepSAC(SAC):
         self.psi_tau: float = tau if settings.psi_tau is None else settings.psi_tau
         self.encoder_tau = check_fraction("encoder_tau", encoder_tau)
         # Checked by EllipticalBonus when the bonus is built (ucb_coef > 0).
-        self.ucb_regularization, self.ucb_momentum, self.ucb_update_interval = (
-            ucb_regularization,
-            ucb_momentum,
-            ucb_update_interval,
-        )
+        self.ucb_regularization = ucb_regularization
+        self.ucb_momentum = ucb_momentum
+        self.ucb_update_interval = ucb_update_interval
         self.ucb_bonus: EllipticalBonus | None = None
         self.check_finite = check_bool("check_finite", check_finite)
         if _init_setup_model:

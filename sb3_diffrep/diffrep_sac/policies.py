@@ -553,7 +553,8 @@ class DiffRepSACPolicy(SACPolicy):
             critic_trains_psi=self.critic_trains_psi,
             diffusion_target_keys=self.diffusion_target_keys,
             stacked_frames=self.stacked_frames,
-            representation_lr=self.representation_lr,
+            # the initial value: a schedule (DiffRepSAC follows it) need not pickle with a policy-only save
+            representation_lr=float(FloatSchedule(self.representation_lr)(1.0)),
             psi_input_embedding=self.psi_input_embedding,
             actor_log_std_bounds=self.actor_options["log_std_bounds"],
             actor_layer_norm=self.actor_options["layer_norm"],
