@@ -217,3 +217,56 @@ def test_batch_norm_in_psi_gives_separate_forward_passes_for_current_and_next_pa
     obs_tensor = model.policy.obs_to_tensor(np.array([model.observation_space.sample() for _ in range(8)]))[0]
     with th.no_grad():
         assert all(th.isfinite(q).all() for q in model.critic(obs_tensor, model.actor(obs_tensor)))
+
+
+def _extractor_statistics(model: DiffRepSAC) -> dict[str, tuple[th.Tensor, th.Tensor]]:
+    """``(bias, running_mean)`` of the batch norm in the features extractor of the actor, critic and critic target."""
+    statistics = {}
+    for name in ("actor", "critic", "critic_target"):
+        (norm,) = _batch_norms(getattr(model, name).features_extractor)
+        statistics[name] = (norm.bias.detach().clone(), norm.running_mean.clone())
+    return statistics
+
+
+@pytest.mark.parametrize("psi_target_mode", ["online", "ema_next", "ema"])
+def test_critic_features_extractor_is_the_extractor_of_the_psi_it_reads(psi_target_mode):
+    model = _model(psi_target_mode=psi_target_mode)
+    reference = DiffRepSAC("MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs(psi_target_mode=psi_target_mode))
+    for critic in (model.critic, model.critic_target):
+        assert critic.features_extractor is critic.psi.features_extractor is not None
+        # a reference only: the critic's parameters, state dict and optimizer hold its Q heads and nothing else
+        assert not any("features_extractor" in key for key in critic.state_dict())
+        assert [key for key in critic.state_dict()] == [key for key in reference.critic.state_dict()]
+    head_parameters = {id(param) for param in model.critic.q_networks.parameters()}
+    assert {id(param) for group in model.critic.optimizer.param_groups for param in group["params"]} == head_parameters
+    online = model.representation.psi.features_extractor
+    assert (model.critic.features_extractor is online) == (psi_target_mode != "ema")
+    assert (model.critic_target.features_extractor is online) == (psi_target_mode == "online")
+    with pytest.raises(ValueError, match="cannot be replaced"):
+        model.critic.features_extractor = model.actor.features_extractor
+
+
+def test_train_with_batch_norm_keeps_the_target_extractor_and_copies_its_statistics():
+    # As SB3's test_sac_train_with_batch_norm: with tau = 0 the target's extractor (ψ̄'s) keeps its parameters, while
+    # its running statistics follow the critic's (copied with τ = 1); the actor's and the critic's extractors train.
+    model = _model(psi_target_mode="ema_next", tau=0.0, psi_tau=0.0)
+    before = _extractor_statistics(model)
+    model.learn(200)
+    after = _extractor_statistics(model)
+    for name in ("actor", "critic"):
+        assert not th.isclose(before[name][0], after[name][0]).any(), f"{name} bias"
+        assert not th.isclose(before[name][1], after[name][1]).any(), f"{name} running mean"
+    assert th.equal(before["critic"][1], before["critic_target"][1])
+    assert th.equal(before["critic_target"][0], after["critic_target"][0])
+    assert th.equal(after["critic"][1], after["critic_target"][1])
+
+
+@pytest.mark.parametrize("psi_target_mode", ["online", "ema_next"])
+def test_collecting_rollouts_leaves_every_extractor_unchanged(psi_target_mode):
+    # As SB3's test_offpolicy_collect_rollout_batch_norm: rollouts (warm-up steps only) run in eval mode.
+    model = _model(psi_target_mode=psi_target_mode, learning_starts=100)
+    before = _extractor_statistics(model)
+    model.learn(100)
+    after = _extractor_statistics(model)
+    for name in before:
+        assert th.equal(before[name][0], after[name][0]) and th.equal(before[name][1], after[name][1]), name

@@ -210,6 +210,28 @@ class DiffRepCritic(BaseModel):
         )
 
     @property
+    def features_extractor(self) -> BaseFeaturesExtractor | None:  # type: ignore[override]
+        """
+        The features extractor of the ψ this critic reads, where SB3's ``ContinuousCritic`` has its own. For
+        ``critic``: the online ψ's (ψ̄'s with ``psi_target_mode="ema"``); for ``critic_target``: ψ̄'s with
+        ``"ema"``/``"ema_next"``, the online ψ's with ``"online"``. A reference, not a submodule: it is not in the
+        critic's parameters, optimizer, Polyak update or state dict.
+        """
+        return self.psi.features_extractor
+
+    @features_extractor.setter
+    def features_extractor(self, value: BaseFeaturesExtractor | None) -> None:
+        # BaseModel.__init__ assigns None; the critic has no extractor of its own to set.
+        if value is not None:
+            raise ValueError("DiffRepCritic.features_extractor is ψ's features extractor and cannot be replaced")
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "features_extractor":  # the property, not nn.Module's submodule registration
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
+    @property
     def heads(self) -> list[RFFHead]:
         """Deprecated name of ``q_networks``."""
         warnings.warn("DiffRepCritic.heads is deprecated: use q_networks", DeprecationWarning, stacklevel=2)
