@@ -60,7 +60,7 @@ class _DiscreteObsEnv(_DictObsEnv):
         (dict(policy_kwargs=dict(n_critics=0)), "n_critics"),
         (dict(policy_kwargs=dict(score_model="mlp")), "score_model"),
         (dict(policy_kwargs=dict(noise_embedding="fourier")), "noise_embedding"),
-        (dict(policy_kwargs=dict(share_features_extractor=True)), "share_features_extractor"),
+        (dict(policy_kwargs=dict(share_features_extractor="yes")), "share_features_extractor"),
         (dict(psi_target_mode="online", policy_kwargs=dict(psi_target_mode="ema")), "psi_target_mode.*conflicts"),
         (dict(policy_kwargs=dict(psi_target_mode="target")), "psi_target_mode"),
         (dict(critic_loss_coef=0.0), "critic_loss_coef"),

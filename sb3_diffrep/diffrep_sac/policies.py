@@ -256,6 +256,8 @@ class DiffRepActor(Actor):
         instead of SB3's clamp to ``[−20, 2]``. Not with gSDE
     :param layer_norm: LayerNorm after each hidden linear layer (2025 code)
     :param ortho_init: Orthogonal weights and zero biases for every linear layer (2024 code)
+    :param detach_features: Whether the features extractor runs without gradient, so that the actor loss does not
+        train it (``share_features_extractor=True``: the extractor is ψ's, trained by the representation loss)
     :param kwargs: Arguments of SB3's ``Actor``
     """
 
@@ -265,9 +267,11 @@ class DiffRepActor(Actor):
         log_std_bounds: tuple[float, float] | None = None,
         layer_norm: bool = False,
         ortho_init: bool = False,
+        detach_features: bool = False,
         **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)
+        self.detach_features = detach_features
         self.log_std_bounds = None if log_std_bounds is None else (float(log_std_bounds[0]), float(log_std_bounds[1]))
         self.layer_norm = layer_norm
         self.ortho_init = ortho_init
@@ -283,9 +287,20 @@ class DiffRepActor(Actor):
         if ortho_init:
             self.apply(orthogonal_init)
 
+    def extract_features(self, obs: PyTorchObs, features_extractor: BaseFeaturesExtractor) -> th.Tensor:  # type: ignore[override]
+        if not self.detach_features:
+            return super().extract_features(obs, features_extractor)
+        with th.no_grad():  # as SB3's critic reads an extractor shared with the actor
+            return super().extract_features(obs, features_extractor)
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(log_std_bounds=self.log_std_bounds, layer_norm=self.layer_norm, ortho_init=self.ortho_init)
+        data.update(
+            log_std_bounds=self.log_std_bounds,
+            layer_norm=self.layer_norm,
+            ortho_init=self.ortho_init,
+            detach_features=self.detach_features,
+        )
         return data
 
 
@@ -320,15 +335,18 @@ class DiffRepSACPolicy(SACPolicy):
     :param log_std_init: Initial value for the log standard deviation
     :param use_expln: Use ``expln()`` instead of ``exp()`` for gSDE
     :param clip_mean: Clip the mean output when using gSDE
-    :param features_extractor_class: Observation features extractor (the actor and ψ each get their own)
+    :param features_extractor_class: Observation features extractor (the actor and ψ each get their own, unless
+        ``share_features_extractor``)
     :param features_extractor_kwargs: Keyword arguments of the features extractor
     :param normalize_images: Whether to divide image observations by 255
     :param optimizer_class: Optimizer of actor, critic and representation
     :param optimizer_kwargs: Keyword arguments of the optimizers (excluding the learning rate); ``None`` means
         ``dict(fused=True)`` for Adam and AdamW (torch's fused implementation, on CPU and GPU)
     :param n_critics: Number of Q heads sharing ψ
-    :param share_features_extractor: Must be False: ψ owns its features extractor, trained by the
-        representation loss
+    :param share_features_extractor: Whether the actor reads ψ's features extractor instead of its own (one image
+        encoder instead of two). The actor reads it without gradient, so the extractor is trained by the
+        representation loss only (and by the critic loss with ``critic_trains_psi``), never by the actor loss; the
+        actor's optimizer does not hold it. SB3's SAC shares the actor's extractor, trained by the actor loss, instead
     :param psi_dim: Dimension ``d`` of ψ(s, a) (``None``: 256)
     :param psi_net_arch: Hidden widths of ψ
     :param score_net_arch: Hidden widths of ζ (bilinear head) or ν (energy head)
@@ -413,11 +431,7 @@ class DiffRepSACPolicy(SACPolicy):
     ):
         arguments = locals()
         check_action_space(action_space)
-        if share_features_extractor:
-            raise ValueError(
-                "share_features_extractor=True is not supported by DiffRepSACPolicy: ψ owns its features extractor, "
-                "which the representation loss trains"
-            )
+        check_bool("policy_kwargs['share_features_extractor']", share_features_extractor)
         self.psi_dim = psi_dim = _resolve_psi_dim(psi_dim, feature_dim)
         self.psi_net_arch = _check_arch("policy_kwargs['psi_net_arch']", [256] if psi_net_arch is None else psi_net_arch)
         self.score_net_arch = _check_arch(
@@ -452,10 +466,18 @@ class DiffRepSACPolicy(SACPolicy):
         return self.psi_dim
 
     def _build(self, lr_schedule: Schedule) -> None:
-        self.actor = self.make_actor()
-        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+        if self.share_features_extractor:
+            # ψ first: the actor reads ψ's extractor (detached); the representation optimizer trains it.
+            self.representation = self.make_representation()
+            self.actor = self.make_actor(self.representation.psi.features_extractor)
+            actor_parameters = [param for name, param in self.actor.named_parameters() if "features_extractor" not in name]
+        else:
+            self.actor = self.make_actor()
+            actor_parameters = list(self.actor.parameters())
+        self.actor.optimizer = self.optimizer_class(actor_parameters, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
-        self.representation = self.make_representation()
+        if not self.share_features_extractor:
+            self.representation = self.make_representation()
         self.representation.optimizer = self.optimizer_class(
             self.representation.parameters(),
             lr=FloatSchedule(self.representation_lr)(1.0),
@@ -484,7 +506,8 @@ class DiffRepSACPolicy(SACPolicy):
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> DiffRepActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return DiffRepActor(**actor_kwargs, **self.actor_options).to(self.device)
+        detach_features = features_extractor is not None  # a shared extractor: ψ's
+        return DiffRepActor(**actor_kwargs, **self.actor_options, detach_features=detach_features).to(self.device)
 
     def make_psi(self) -> PsiNetwork:
         """:return: A new ψ network with its own features extractor"""
@@ -557,7 +580,7 @@ class DiffRepSACPolicy(SACPolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            share_features_extractor=False,
+            share_features_extractor=self.share_features_extractor,
             normalize_images=self.normalize_images,
             psi_dim=self.psi_dim,
             psi_net_arch=self.psi_net_arch,
@@ -601,9 +624,10 @@ class DiffRepSACPolicy(SACPolicy):
 class DiffRepCnnPolicy(DiffRepSACPolicy):
     """
     DiffRepSAC policy for image observations (uint8 ``HxWxC`` or ``CxHxW``): the actor and ψ each get an image
-    encoder (SB3's ``NatureCNN`` by default); ψ reads its encoder's features and the action, and the score model
-    diffuses the next observation's latent from a Polyak copy of ψ's encoder. The encoder is trained by the
-    representation loss (and by the critic with ``critic_trains_psi=True``, as in the authors' image code).
+    encoder (SB3's ``NatureCNN`` by default; with ``share_features_extractor=True`` the actor reads ψ's, detached);
+    ψ reads its encoder's features and the action, and the score model diffuses the next observation's latent from a
+    Polyak copy of ψ's encoder. The encoder is trained by the representation loss (and by the critic with
+    ``critic_trains_psi=True``, as in the authors' image code).
     See :class:`DiffRepSACPolicy` for the parameters.
     """
 
