@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+from stable_baselines3.common.torch_layers import FlattenExtractor
+
 from sb3_diffrep import DiffRepSAC
+from sb3_diffrep.common.diffusion_targets import make_diffusion_target
 from tests.helpers import tiny_kwargs
 
 
@@ -83,18 +86,29 @@ def test_discrete_actions_rejected():
         DiffRepSAC("MlpPolicy", "CartPole-v1")
 
 
-class _MultiBinaryObsEnv(_DictObsEnv):
-    observation_space = spaces.MultiBinary(4)
-
-
 class _DictImageTargetEnv(_DictObsEnv):
     observation_space = spaces.Dict({"camera": spaces.Box(0, 255, (36, 36, 1), np.uint8), "state": spaces.Box(-1, 1, (2,))})
 
 
-@pytest.mark.parametrize("env_class", [_DiscreteObsEnv, _MultiBinaryObsEnv])
-def test_unsupported_observation_spaces_rejected(env_class):
-    with pytest.raises(ValueError, match=r"does not support .* observation spaces.*Supported: vector Box"):
-        DiffRepSAC("MlpPolicy", env_class())
+@pytest.mark.parametrize("space", [spaces.Discrete(4), spaces.MultiDiscrete([2, 3]), spaces.MultiBinary(4)])
+def test_discrete_observation_spaces_accepted(space):
+    env = _DiscreteObsEnv()
+    env.observation_space = space
+    model = DiffRepSAC("MlpPolicy", env, **tiny_kwargs())
+    assert model.policy.diffusion_target.output_dim == spaces.flatdim(space)
+
+
+@pytest.mark.parametrize(
+    "space, what",
+    [
+        (spaces.Tuple([spaces.Discrete(2)]), "observation spaces"),
+        (spaces.Dict({"a": spaces.Box(-1, 1, (2,)), "text": spaces.Text(4)}), "the Dict key 'text'"),
+    ],
+)
+def test_unsupported_observation_spaces_rejected(space, what):
+    # SB3 refuses these before the policy is built (its buffers cannot store them); the target names them too
+    with pytest.raises(ValueError, match=rf"{what}.*Supported: vector Box, Discrete, MultiDiscrete and MultiBinary"):
+        make_diffusion_target(space, FlattenExtractor(spaces.Box(-1, 1, (2,))))
 
 
 def test_dict_observations_need_multi_input_policy():
@@ -105,7 +119,7 @@ def test_dict_observations_need_multi_input_policy():
 @pytest.mark.parametrize(
     "policy_kwargs, match",
     [
-        (dict(), "diffusion target key 'camera' must be a vector Box space, got an image"),
+        (dict(features_extractor_class=FlattenExtractor), r"image key 'camera' .* CombinedExtractor.*got FlattenExtractor"),
         (dict(diffusion_target_keys=["velocity"]), r"names \['velocity'\], which are not keys"),
         (dict(diffusion_target_keys=[]), "at least one key"),
     ],

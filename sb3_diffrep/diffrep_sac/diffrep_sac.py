@@ -166,8 +166,9 @@ class DiffRepSAC(SAC):
         the next-state features of the Bellman target) or ``"ema"`` (ψ̄ for all critic and actor features,
         2025 code). Default ``"online"``
     :param psi_tau: Polyak coefficient of ψ̄ (None: ``tau``)
-    :param encoder_tau: Image observations (``CnnPolicy``): Polyak coefficient of the copy of ψ's encoder that
-        computes the latent diffusion target (0.01, the authors' image code), updated with the other targets
+    :param encoder_tau: Image observations (``CnnPolicy``) and image keys of ``Dict`` observations: Polyak
+        coefficient of the copy of ψ's encoder that computes the latent diffusion target (0.01, the authors' image
+        code), updated with the other targets
     :param critic_trains_psi: Whether the critic loss also trains ψ (as the image code does). ψ keeps one optimizer,
         the representation's (``representation_lr``), which then takes a second step per gradient step on the critic
         loss's gradient. Default False
@@ -329,10 +330,13 @@ class DiffRepSAC(SAC):
         # Running statistics of normalisation layers are copied to their Polyak targets (τ = 1), as SB3 does.
         self._psi_stats = get_parameters_by_name(self.representation.psi, ["running_"])
         self._psi_target_stats = [] if self.psi_target is None else get_parameters_by_name(self.psi_target, ["running_"])
-        target_encoder = self.policy.target_encoder
-        encoder = self.representation.psi.features_extractor
-        self._encoder_stats = [] if target_encoder is None else get_parameters_by_name(encoder, ["running_"])  # type: ignore[arg-type]
-        self._target_encoder_stats = [] if target_encoder is None else get_parameters_by_name(target_encoder, ["running_"])
+        # The Polyak copies of (parts of) ψ's encoder behind latent diffusion targets (image observations or keys).
+        assert self.representation.psi.features_extractor is not None
+        pairs = self.policy.diffusion_target.encoder_pairs(self.representation.psi.features_extractor)
+        self._encoder_params = [param for online, _ in pairs for param in online.parameters()]
+        self._target_encoder_params = [param for _, copied in pairs for param in copied.parameters()]
+        self._encoder_stats = [stat for online, _ in pairs for stat in get_parameters_by_name(online, ["running_"])]
+        self._target_encoder_stats = [stat for _, copied in pairs for stat in get_parameters_by_name(copied, ["running_"])]
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """
@@ -554,12 +558,8 @@ class DiffRepSAC(SAC):
         if self.psi_target is not None:
             polyak_update(self.representation.psi.parameters(), self.psi_target.parameters(), self.psi_tau)
             polyak_update(self._psi_stats, self._psi_target_stats, 1.0)
-        target_encoder = self.policy.target_encoder
-        if target_encoder is not None:
-            assert self.representation.psi.features_extractor is not None
-            polyak_update(
-                self.representation.psi.features_extractor.parameters(), target_encoder.parameters(), self.encoder_tau
-            )
+        if self._encoder_params:
+            polyak_update(self._encoder_params, self._target_encoder_params, self.encoder_tau)
             polyak_update(self._encoder_stats, self._target_encoder_stats, 1.0)
 
     def _sample_action(
@@ -676,6 +676,8 @@ class DiffRepSAC(SAC):
             "_psi_target_stats",
             "_encoder_stats",
             "_target_encoder_stats",
+            "_encoder_params",
+            "_target_encoder_params",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -21,7 +21,7 @@ from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
-from sb3_diffrep.common.diffusion_targets import DiffusionTarget, LatentTarget, make_diffusion_target
+from sb3_diffrep.common.diffusion_targets import DictStateTarget, DiffusionTarget, LatentTarget, make_diffusion_target
 from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.common.score_heads import ScoreHead, make_score_head
 from sb3_diffrep.common.torch_layers import TanhRescale, orthogonal_init
@@ -608,9 +608,16 @@ class DiffRepSACPolicy(SACPolicy):
         return data
 
     @property
-    def target_encoder(self) -> BaseFeaturesExtractor | None:
-        """The Polyak copy of ψ's image encoder that computes the latent diffusion target (``None`` if not images)."""
-        return self.diffusion_target.encoder if isinstance(self.diffusion_target, LatentTarget) else None
+    def target_encoder(self) -> nn.Module | None:
+        """
+        The Polyak copy of ψ's image encoder that computes the latent diffusion target: the encoder (``CnnPolicy``), a
+        ``ModuleDict`` of the copies per image key (``Dict`` observations), ``None`` without images to diffuse.
+        """
+        if isinstance(self.diffusion_target, LatentTarget):
+            return self.diffusion_target.encoder
+        if isinstance(self.diffusion_target, DictStateTarget) and self.diffusion_target.image_keys:
+            return self.diffusion_target.encoders
+        return None
 
     def set_training_mode(self, mode: bool) -> None:
         # SB3 calls this up to three times per env step (collect_rollouts, predict, train); each call walks every
