@@ -120,9 +120,9 @@ class DiffRepSAC(SAC):
     Reference code: https://github.com/haotiansun14/rl-rep (Diff-SR-SAC, 2024) and
     https://github.com/typoverflow/spectral-rl2 (DiffSR-TD3, 2025).
 
-    :param policy: The policy model to use: ``"MlpPolicy"`` (vector observations), ``"CnnPolicy"`` (images),
-        ``"MultiInputPolicy"`` (``Dict`` observations, e.g. goal-conditioned with ``HerReplayBuffer``) or a
-        ``DiffRepSACPolicy`` subclass
+    :param policy: The policy model to use: ``"MlpPolicy"`` (vector, ``Discrete``, ``MultiDiscrete`` or
+        ``MultiBinary`` observations), ``"CnnPolicy"`` (images), ``"MultiInputPolicy"`` (``Dict`` observations,
+        e.g. goal-conditioned with ``HerReplayBuffer``) or a ``DiffRepSACPolicy`` subclass
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: Learning rate of actor, critic and temperature (float or schedule)
     :param buffer_size: Size of the replay buffer

@@ -656,7 +656,9 @@ class DiffRepMultiInputPolicy(DiffRepSACPolicy):
     """
     DiffRepSAC policy for ``Dict`` observations (SB3's ``CombinedExtractor`` by default): ψ reads every key, the
     score model diffuses the keys in ``diffusion_target_keys`` (for goal-conditioned envs, the next ``observation``
-    only, so that HER's relabelled goals leave the target valid). See :class:`DiffRepSACPolicy` for the parameters.
+    only, so that HER's relabelled goals leave the target valid): vector keys as they are, discrete keys as their
+    one-hot / 0/1 vectors, image keys as the standardised latent of a Polyak copy of ψ's CNN for that key (as
+    ``CnnPolicy``). See :class:`DiffRepSACPolicy` for the parameters.
     """
 
     def __init__(
