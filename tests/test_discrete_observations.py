@@ -141,7 +141,7 @@ def test_her_with_bit_flipping_saves_and_loads(tmp_path):
         return BitFlippingEnv(n_bits=4, continuous=True, max_steps=4)
 
     her = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(n_sampled_goal=2))
-    model = DiffRepSAC("MultiInputPolicy", make_env(), seed=0, **her, **tiny_kwargs())
+    model = DiffRepSAC("MultiInputPolicy", make_env(), buffer_size=1000, seed=0, **her, **tiny_kwargs())
     target = model.policy.diffusion_target
     assert isinstance(model.observation_space["observation"], spaces.MultiBinary)
     assert isinstance(target, DictStateTarget) and target.keys == ["observation"] and target.output_dim == 4
