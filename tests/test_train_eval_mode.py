@@ -263,8 +263,8 @@ def test_train_with_batch_norm_keeps_the_target_extractor_and_copies_its_statist
 
 @pytest.mark.parametrize("psi_target_mode", ["online", "ema_next"])
 def test_collecting_rollouts_leaves_every_extractor_unchanged(psi_target_mode):
-    # As SB3's test_offpolicy_collect_rollout_batch_norm: rollouts (warm-up steps only) run in eval mode.
-    model = _model(psi_target_mode=psi_target_mode, learning_starts=100)
+    # As SB3's test_offpolicy_collect_rollout_batch_norm: rollouts run the actor in eval mode (no gradient step).
+    model = _model(psi_target_mode=psi_target_mode, learning_starts=10, gradient_steps=0)
     before = _extractor_statistics(model)
     model.learn(100)
     after = _extractor_statistics(model)
