@@ -19,10 +19,8 @@ the YAML entry (``callback:``), Ornstein-Uhlenbeck action noise (SB3 resets acti
 from __future__ import annotations
 
 import dataclasses
-import os
 import pickle
 import re
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -34,21 +32,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_diffrep.benchmark.recorder import EvalRecorder
 from sb3_diffrep.checkpoint import capture_env_state, load_checkpoint, read_checkpoint, restore_env_state, save_checkpoint
+from sb3_diffrep.checkpoint.archive import write_atomically
 
 _CHECKPOINT = re.compile(r"step_(\d+)\.ckpt")
-
-
-def _write_atomically(path: Path, data: bytes) -> None:
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def _steps(folder: Path) -> list[int]:
@@ -76,7 +62,8 @@ def save_run_checkpoint(folder: Path, model: OffPolicyAlgorithm, recorder: EvalR
     if not eval_env_state["captured"] or eval_env_state["skipped"]:
         warnings.warn(f"Evaluation env state not fully captured ({eval_env_state['skipped']}): resumed evaluations may differ")
     extras = {"recorder": recorder.state_dict(), "eval_env": eval_env_state}
-    _write_atomically(folder / f"step_{step}.run.pkl", cloudpickle.dumps(extras))
+    data = cloudpickle.dumps(extras)
+    write_atomically(folder / f"step_{step}.run.pkl", lambda handle: handle.write(data))
     path = save_checkpoint(model, folder / f"step_{step}.ckpt")
     for old in _steps(folder)[keep_last:]:
         (folder / f"step_{old}.ckpt").unlink(missing_ok=True)

@@ -21,7 +21,8 @@ import os
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Any
+from collections.abc import Callable
+from typing import Any, BinaryIO
 
 CHECKPOINT_FORMAT = 1
 MANIFEST = "manifest.json"
@@ -52,6 +53,31 @@ def _fsync_directory(folder: Path) -> None:
         os.close(descriptor)
 
 
+def write_atomically(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> Path:
+    """
+    Write a file so that it is either complete or absent: ``write`` fills a temporary file in the same folder, which
+    is flushed, fsynced and renamed over ``path``; on any error the temporary file is removed and ``path`` untouched.
+
+    :param path: Target file; its folder is created if needed
+    :param write: Writes the content into the open binary handle
+    :return: The path written
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(descriptor, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    _fsync_directory(path.parent)
+    return path
+
+
 def write_archive(path: str | os.PathLike, members: dict[str, bytes], info: dict[str, Any]) -> Path:
     """
     Write a checkpoint archive atomically.
@@ -68,22 +94,14 @@ def write_archive(path: str | os.PathLike, members: dict[str, bytes], info: dict
         raise ValueError(f"A checkpoint holds {list(MEMBERS)} ({list(REQUIRED_MEMBERS)} required); got {sorted(members)}")
     ordered = [name for name in MEMBERS if name in members]
     manifest = {"format": CHECKPOINT_FORMAT, **info, "sha256": {name: _sha256(members[name]) for name in ordered}}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            with zipfile.ZipFile(handle, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-                for name in ordered:
-                    archive.writestr(name, members[name])
-                archive.writestr(MANIFEST, json.dumps(manifest, indent=2))  # last: a file without it is incomplete
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    _fsync_directory(path.parent)
-    return path
+
+    def write_zip(handle: BinaryIO) -> None:
+        with zipfile.ZipFile(handle, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            for name in ordered:
+                archive.writestr(name, members[name])
+            archive.writestr(MANIFEST, json.dumps(manifest, indent=2))  # last: a file without it is incomplete
+
+    return write_atomically(path, write_zip)
 
 
 def read_checkpoint(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, bytes]]:
