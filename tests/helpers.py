@@ -24,3 +24,31 @@ def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
     if isinstance(obj, list | tuple):
         return {key: leaf for i, value in enumerate(obj) for key, leaf in flatten(value, f"{prefix}{i}.").items()}
     return {prefix: obj}
+
+
+def assert_her_round_trip(model: Any, make_env: Any, tmp_path: Any, steps: int = 40) -> Any:
+    """
+    Save a HER model and its buffer, load both on a new env, check the deterministic action on a reset observation
+    and the buffer size, and train on.
+
+    :param model: A trained model with a ``HerReplayBuffer``
+    :param make_env: Builds a fresh env of the same kind
+    :param tmp_path: Folder for the files
+    :param steps: Env steps to train the loaded model for
+    :return: The loaded model
+    """
+    import numpy as np
+
+    from sb3_diffrep import DiffRepSAC
+
+    obs, _ = make_env().reset(seed=1)
+    batch = {key: value[None] for key, value in obs.items()}
+    expected, _ = model.predict(batch, deterministic=True)
+    model.save(tmp_path / "her.zip")
+    model.save_replay_buffer(tmp_path / "her_buffer.pkl")
+    loaded = DiffRepSAC.load(tmp_path / "her.zip", env=make_env())
+    np.testing.assert_array_equal(loaded.predict(batch, deterministic=True)[0], expected)
+    loaded.load_replay_buffer(tmp_path / "her_buffer.pkl")
+    assert loaded.replay_buffer.size() == model.replay_buffer.size()
+    loaded.learn(steps, reset_num_timesteps=False)
+    return loaded

@@ -12,7 +12,7 @@ from torch.nn import functional as F
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.common.diffusion_targets import DictStateTarget
 from tests.goal_env import PointGoalEnv
-from tests.helpers import tiny_kwargs
+from tests.helpers import assert_her_round_trip, tiny_kwargs
 
 SIDE = 36
 IMAGE_KWARGS = dict(features_extractor_kwargs=dict(cnn_output_dim=8))
@@ -138,11 +138,4 @@ def test_her_with_image_observations(tmp_path):
     model.learn(150)
     data = model.replay_buffer.sample(16, env=None)
     assert target(data.next_observations).shape == (16, 8)
-    batch = {key: value[None] for key, value in ImageGoalEnv().reset(seed=1)[0].items()}
-    expected, _ = model.predict(batch, deterministic=True)
-    model.save(tmp_path / "her.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    loaded = DiffRepSAC.load(tmp_path / "her.zip", env=ImageGoalEnv())
-    np.testing.assert_array_equal(loaded.predict(batch, deterministic=True)[0], expected)
-    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    loaded.learn(40, reset_num_timesteps=False)
+    assert_her_round_trip(model, ImageGoalEnv, tmp_path)

@@ -12,7 +12,7 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.common.diffusion_targets import DictStateTarget, StateTarget
 from sb3_diffrep.diffrep_sac.policies import DiffRepSACPolicy
-from tests.helpers import tiny_kwargs
+from tests.helpers import assert_her_round_trip, tiny_kwargs
 
 SPACES = [spaces.Discrete(4), spaces.MultiDiscrete([2, 3]), spaces.MultiBinary(5)]
 
@@ -148,13 +148,4 @@ def test_her_with_bit_flipping_saves_and_loads(tmp_path):
     model.learn(150)
     data = model.replay_buffer.sample(32, env=None)
     th.testing.assert_close(target(data.next_observations), data.next_observations["observation"].float())
-    obs, _ = make_env().reset(seed=1)
-    batch = {key: value[None] for key, value in obs.items()}
-    expected, _ = model.predict(batch, deterministic=True)
-    model.save(tmp_path / "her.zip")
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    loaded = DiffRepSAC.load(tmp_path / "her.zip", env=make_env())
-    np.testing.assert_array_equal(loaded.predict(batch, deterministic=True)[0], expected)
-    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    assert loaded.replay_buffer.size() == model.replay_buffer.size()
-    loaded.learn(40, reset_num_timesteps=False)
+    assert_her_round_trip(model, make_env, tmp_path)

@@ -11,7 +11,7 @@ from stable_baselines3.common.vec_env import VecFrameStack
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.common.diffusion_targets import DictStateTarget, LatentTarget, StateTarget
-from tests.helpers import tiny_kwargs
+from tests.helpers import assert_her_round_trip, tiny_kwargs
 from tests.goal_env import PointGoalEnv
 
 IMAGE_POLICY_KWARGS = dict(features_extractor_kwargs=dict(features_dim=32))
@@ -121,15 +121,7 @@ def test_multi_input_policy_with_her_trains_saves_and_loads(tmp_path):
             model.representation.psi(data.observations, data.actions), model.representation.psi(goal_shifted, data.actions)
         )
 
-    obs, _ = env.reset(seed=1)
-    batch = {key: value[None] for key, value in obs.items()}
-    actions, _ = model.predict(batch, deterministic=True)
-    model.save(tmp_path / "her.zip")
-    model.save_replay_buffer(tmp_path / "her_buffer.pkl")
-    loaded = DiffRepSAC.load(tmp_path / "her.zip", env=PointGoalEnv())
-    np.testing.assert_array_equal(loaded.predict(batch, deterministic=True)[0], actions)
-    loaded.load_replay_buffer(tmp_path / "her_buffer.pkl")
-    loaded.learn(50, reset_num_timesteps=False)
+    assert_her_round_trip(model, PointGoalEnv, tmp_path, steps=50)
 
 
 def test_custom_dict_target_keys():
