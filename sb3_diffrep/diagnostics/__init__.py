@@ -1,0 +1,31 @@
+"""
+Diagnostics of a learned Diff-SR representation (issue #12): linear probes of Q and r on the critic's frozen
+features (:mod:`~sb3_diffrep.diagnostics.probe`) and the rebuttal's FrozenLake table
+(:mod:`~sb3_diffrep.diagnostics.frozenlake`).
+"""
+
+from sb3_diffrep.diagnostics.probe import (
+    DEFAULT_EPSILONS,
+    ProbeResult,
+    critic_features,
+    monte_carlo_q,
+    q_expressiveness_probe,
+    restore_env,
+    snapshot_env,
+)
+from sb3_diffrep.diagnostics.regression import RandomFeatureMap, RidgeFit, relative_residual, ridge_fit, ridge_probe
+
+__all__ = [
+    "DEFAULT_EPSILONS",
+    "ProbeResult",
+    "RandomFeatureMap",
+    "RidgeFit",
+    "critic_features",
+    "monte_carlo_q",
+    "q_expressiveness_probe",
+    "relative_residual",
+    "restore_env",
+    "ridge_fit",
+    "ridge_probe",
+    "snapshot_env",
+]
