@@ -4,6 +4,7 @@ features (:mod:`~sb3_diffrep.diagnostics.probe`) and the rebuttal's FrozenLake t
 (:mod:`~sb3_diffrep.diagnostics.frozenlake`).
 """
 
+from sb3_diffrep.diagnostics.frozenlake import FrozenLakeTable, format_frozenlake_table, frozenlake_table
 from sb3_diffrep.diagnostics.probe import (
     DEFAULT_EPSILONS,
     ProbeResult,
@@ -17,10 +18,13 @@ from sb3_diffrep.diagnostics.regression import RandomFeatureMap, RidgeFit, relat
 
 __all__ = [
     "DEFAULT_EPSILONS",
+    "FrozenLakeTable",
     "ProbeResult",
     "RandomFeatureMap",
     "RidgeFit",
     "critic_features",
+    "format_frozenlake_table",
+    "frozenlake_table",
     "monte_carlo_q",
     "q_expressiveness_probe",
     "relative_residual",
