@@ -13,6 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNorm
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
+from sb3_diffrep.diffrep_sac.sampling import model_score_fn
 from sb3_diffrep.common.sampling import (
     ancestral_sample,
     annealed_langevin_sample,
@@ -101,6 +102,21 @@ def test_beta_cdf_needs_moment_matched_init(sampler, law_name):
         assert ks_standard > 2 * ks_matched + 0.02, (ks_standard, ks_matched)
     else:  # a Gaussian mixes fast enough at the noisiest levels: no worse, not better
         assert ks_matched <= ks_standard + 0.01, (ks_standard, ks_matched)
+
+
+def test_ancestral_forward_variance_fixes_coarse_table_spread():
+    """On VP-50 the posterior variance σ²β̃ gives a std 7–8% low; the forward variance σ²(1 − α) within 3%."""
+    schedule = _schedule("vp")
+    _, covariance = _moments(GAUSSIAN)
+    score_fn = gaussian_mixture_score_fn(schedule, *(th.as_tensor(np.asarray(t)) for t in GAUSSIAN))
+    std = {}
+    for variance in ("posterior", "forward"):
+        samples = ancestral_sample(
+            score_fn, schedule, (N_SAMPLES, 2), variance=variance, generator=th.Generator().manual_seed(0)
+        )
+        std[variance] = samples.numpy().std(0) / np.sqrt(np.diag(covariance))
+    assert np.all(std["posterior"] < 0.95), std
+    np.testing.assert_allclose(std["forward"], 1.0, atol=0.03)
 
 
 def test_moment_matched_init_has_the_moments_of_the_noisiest_level():
@@ -219,6 +235,29 @@ def test_cnn_policy_returns_target_latents():
     actions = np.zeros((2, *model.action_space.shape))
     samples = model.sample_next_observations(observations, actions, n_samples=3, steps=5)
     assert samples.shape == (2, 3, 8)
+
+
+@pytest.mark.parametrize("score_model", ["bilinear", "energy"])
+@pytest.mark.parametrize("score_target", ["score", "epsilon"])
+def test_model_score_fn_converts_each_head_and_target(score_model, score_target):
+    """The adapter gives score_from_prediction(ψᵀζ) for each head and target; sampling runs and is finite for all four."""
+    model = DiffRepSAC(
+        "MlpPolicy",
+        LinearGaussianEnv(),
+        seed=0,
+        **tiny_kwargs(score_target=score_target, policy_kwargs=dict(score_model=score_model)),
+    )
+    psi = th.randn(6, 16)
+    x, levels = th.randn(6, 2), th.arange(6)
+    alpha_bar = model.diffusion_schedule.alpha_bar[levels].unsqueeze(-1)
+    with th.no_grad():
+        prediction = model.representation.score_head(psi, x, levels, alpha_bar)
+        score = model_score_fn(model, psi)(x, levels, alpha_bar)
+    expected = prediction / 0.449 if score_target == "score" else -prediction / (0.449 * (1 - alpha_bar).sqrt())
+    th.testing.assert_close(score, expected)
+    for sampler in ("langevin", "ancestral"):
+        samples = model.sample_next_observations(np.zeros((2, 2)), np.zeros((2, 1)), n_samples=2, sampler=sampler, steps=4)
+        assert samples.shape == (2, 2, 2) and np.isfinite(samples).all()
 
 
 def test_sample_next_observations_errors():

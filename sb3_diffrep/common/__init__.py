@@ -1,4 +1,4 @@
-"""Reusable Diff-SR pieces: noise schedules, score heads, losses, RFF heads and the UCB bonus (torch only)."""
+"""Reusable Diff-SR pieces: noise schedules, score heads, losses, RFF heads, the UCB bonus and samplers (torch only)."""
 
 from sb3_diffrep.common.bonus import EllipticalBonus
 from sb3_diffrep.common.diffusion_targets import (
@@ -11,6 +11,7 @@ from sb3_diffrep.common.diffusion_targets import (
 from sb3_diffrep.common.losses import denoising_score_matching_loss, orthonormality_regularizer, score_from_prediction
 from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES, NoiseSchedule, make_alpha_bar
 from sb3_diffrep.common.rff import RandomFourierFeatures, RFFHead
+from sb3_diffrep.common.sampling import ancestral_sample, annealed_langevin_sample, gaussian_mixture_score_fn
 from sb3_diffrep.common.score_heads import BilinearScoreHead, EnergyScoreHead, NoiseEmbedding, ScoreHead, make_score_head
 
 __all__ = [
@@ -27,7 +28,10 @@ __all__ = [
     "RandomFourierFeatures",
     "ScoreHead",
     "StateTarget",
+    "ancestral_sample",
+    "annealed_langevin_sample",
     "denoising_score_matching_loss",
+    "gaussian_mixture_score_fn",
     "make_alpha_bar",
     "make_diffusion_target",
     "make_score_head",

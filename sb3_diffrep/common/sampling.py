@@ -206,6 +206,7 @@ def ancestral_sample(
     init: str = "standard",
     mean: th.Tensor | None = None,
     covariance: th.Tensor | None = None,
+    variance: str = "posterior",
     generator: th.Generator | None = None,
 ) -> th.Tensor:
     """
@@ -227,6 +228,11 @@ def ancestral_sample(
     ``k′ = −1``, ``ᾱ′ = 1`` step of the same formula, whose variance is 0). Repeated ``ᾱ`` (the clipped ends of the
     2024 table) give ``α = 1``: an identity step.
 
+    **Variance.** ``σ²β̃`` (``variance="posterior"``) is the variance given ``s′``; the reverse step's true variance adds
+    ``(√ᾱ′(1 − α)/(1 − ᾱ))² Cov(s′|x_k)``, so coarse tables under-disperse: on VP-50 a 2-d Gaussian's std comes out
+    7–8% low, and ``variance="forward"`` (``σ²(1 − α)``, DDPM's other choice, exact when ``s′ ~ N(0, σ²I)``) gives it
+    within 1%. The two agree as the steps shrink (the 1000-level tables).
+
     :param score_fn: ``score_fn(x, levels, alpha_bar) ≈ ∇_x log p_k(x)``
     :param schedule: The noise schedule
     :param shape: ``(N, S)``: N chains (conditions × samples, flattened) of dimension S
@@ -234,9 +240,12 @@ def ancestral_sample(
     :param init: ``"standard"`` or ``"moment-matched"`` (see :func:`initial_sample`)
     :param mean: Clean targets' mean for ``"moment-matched"``
     :param covariance: Clean targets' covariance for ``"moment-matched"``
+    :param variance: ``"posterior"`` (``σ²β̃``) or ``"forward"`` (``σ²(1 − α)``) noise of each step
     :param generator: Random generator
     :return: Samples of ``s′``, shape ``shape``
     """
+    if variance not in ("posterior", "forward"):
+        raise ValueError(f"Unknown variance {variance!r}: expected 'posterior' or 'forward'")
     levels = _check_levels(schedule, levels)
     sigma2 = schedule.noise_scale**2
     x = initial_sample(schedule, shape, int(levels[0]), init, mean, covariance, generator)
@@ -245,9 +254,12 @@ def ancestral_sample(
         alpha_bar_next = schedule.alpha_bar[next_level]
         alpha = alpha_bar / alpha_bar_next  # α = ᾱ_k / ᾱ_{k′}
         mean_step = (x + sigma2 * (1.0 - alpha) * score_fn(x, level_batch, alpha_bar)) / alpha.sqrt()
-        posterior_variance = sigma2 * (1.0 - alpha_bar_next) * (1.0 - alpha) / (1.0 - alpha_bar)  # σ² β̃
+        if variance == "posterior":
+            step_variance = sigma2 * (1.0 - alpha_bar_next) * (1.0 - alpha) / (1.0 - alpha_bar)  # σ² β̃
+        else:
+            step_variance = sigma2 * (1.0 - alpha)
         noise = th.randn(shape, device=x.device, generator=generator)
-        x = mean_step + posterior_variance.clamp(min=0.0).sqrt() * noise
+        x = mean_step + step_variance.clamp(min=0.0).sqrt() * noise
     return tweedie_denoise(score_fn, schedule, x, int(levels[-1]))
 
 
