@@ -644,7 +644,9 @@ class DiffRepSAC(SAC):
         :param actions: Actions ``a`` in the env's action space, shape ``(batch, *action_shape)`` or ``action_shape``
         :param n_samples: Samples per ``(s, a)`` pair (> 0)
         :param sampler: ``"langevin"`` (annealed Langevin with DDIM moves between levels) or ``"ancestral"`` (DDPM)
-        :param steps: Number of noise levels visited, evenly spaced over the schedule (``None``: all of them)
+        :param steps: Number of noise levels visited, evenly spaced over the schedule (``None``: all of them). Cost per
+            level, in score-head calls on ``batch · n_samples`` rows: ``steps_per_level + 1`` (Langevin, 3 by default),
+            1 (ancestral)
         :param init: ``"standard"`` (``N(0, σ²I)``, exact only when the noisiest ``ᾱ ≈ 0``) or ``"moment-matched"``
             (the Gaussian with the moments of the noisiest perturbed law, from the replay buffer's diffusion targets;
             needed for low-noise schedules such as the default ``beta_cdf``). ``None``: ``"moment-matched"`` when the

@@ -102,8 +102,11 @@ def sample_next_observations(
     obs_tensor, action_tensor = _model_inputs(model, observations, actions)
     target = model.policy.diffusion_target
     schedule = model.diffusion_schedule
-    generator = th.Generator(device=schedule.alpha_bar.device)
-    generator.manual_seed(int(seed)) if seed is not None else generator.seed()
+    generator = th.Generator(device=schedule.alpha_bar.device)  # its own stream: the global random states are untouched
+    if seed is None:
+        generator.seed()
+    else:
+        generator.manual_seed(int(seed))
     training = model.policy.training
     model.policy.set_training_mode(False)
     try:
