@@ -6,6 +6,7 @@ features (:mod:`~sb3_diffrep.diagnostics.probe`), the rebuttal's FrozenLake tabl
 (:mod:`~sb3_diffrep.diagnostics.callback`).
 """
 
+from sb3_diffrep.diagnostics.callback import RepresentationDiagnosticsCallback
 from sb3_diffrep.diagnostics.frozenlake import FrozenLakeTable, format_frozenlake_table, frozenlake_table
 from sb3_diffrep.diagnostics.model_quality import LinearBaselines, ModelQuality, model_quality, per_dimension_r2
 from sb3_diffrep.diagnostics.probe import (
@@ -26,6 +27,7 @@ __all__ = [
     "ModelQuality",
     "ProbeResult",
     "RandomFeatureMap",
+    "RepresentationDiagnosticsCallback",
     "RidgeFit",
     "critic_features",
     "format_frozenlake_table",
