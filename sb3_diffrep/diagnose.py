@@ -151,7 +151,7 @@ def _plot_q_probe(result: Any, out: Path, plt: Any) -> str:
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for name, fits in result.q.items():
         ax.plot(result.epsilons, [max(fit.r2, -1.0) for fit in fits.values()], marker="o", label=name)
-    ax.set(xlabel="ε", ylabel="held-out R² (clipped at −1)", title="Q^{π_ε} ≈ φᵀη + c")
+    ax.set(xlabel="ε", ylabel="held-out R² (clipped at −1)", title=r"$Q^{\pi_\epsilon} \approx \phi^T \eta + c$")
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "diagnostics_q_probe.png", dpi=80)
