@@ -148,3 +148,23 @@ def test_callback_builds_eval_env_from_the_model_spec(pendulum_model):
     assert callback._env is not pendulum_model.get_env()
     scalars = callback.evaluate()
     assert "next_state_r2" in scalars and "q_probe_r2" not in scalars
+
+
+@pytest.mark.slow
+def test_model_quality_calibrated_on_linear_gaussian_env():
+    """
+    A known law, s′ = A s + B a + N(0, diag(NOISE_STD²)): the linear baseline is the best predictor and its Gaussian
+    intervals are calibrated; after 1000 steps the model's sample mean is within 0.05 of its R² (measured 0.816 against
+    0.838) and its intervals cover about their level (measured 0.56 and 0.94).
+    """
+    th.set_num_threads(1)
+    kwargs = tiny_kwargs(
+        learning_starts=100, feature_updates=4, representation_lr=3e-3, batch_size=128, exploration_epsilon=1.0,
+        n_noise_levels=1000, policy_kwargs=dict(score_net_arch=[64, 64], psi_net_arch=[64]),
+    )  # fmt: skip
+    model = DiffRepSAC("MlpPolicy", LinearGaussianEnv(), seed=0, **kwargs).learn(1000)
+    quality = model_quality(model, LinearGaussianEnv(), n_transitions=200, n_samples=64, rollout_steps=0, progress_bar=False)
+    assert np.mean(quality.r2["model"]) > np.mean(quality.r2["linear"]) - 0.05
+    for level in (0.5, 0.9):
+        assert abs(np.mean(quality.coverage["linear"][level]) - level) < 0.07
+        assert abs(np.mean(quality.coverage["model"][level]) - level) < 0.1
