@@ -45,6 +45,18 @@ def test_benchmark_end_to_end(tmp_path, capsys):
     assert (runs / "sac" / "seed1.done").exists()
 
 
+def test_throughput_mode_compares_configurations(capsys):
+    argv = ["--throughput", "--algos", "sac", "--envs", "Pendulum-v1", "--steps", "4", "--rounds", "2", "--warmup", "110"]
+    main([*argv, "--compare", "interval2=dict(representation_interval=2, policy_kwargs=dict(rff_dim=16))"])
+    out = capsys.readouterr().out
+    labels = [line.strip("|").split("|")[0].strip() for line in out.splitlines() if line.startswith("| ")]
+    assert labels[1:] == ["sac", "interval2"]  # header first
+    with pytest.raises(SystemExit):
+        main([*argv, "--compare", "dict(representation_interval=2)"])
+    with pytest.raises(ValueError, match="'sac' is already an algorithm"):
+        main([*argv, "--compare", "sac=dict()"])
+
+
 def test_throughput_mode(capsys):
     # 62 steps in 3 rounds: 20 per round, 60 timed steps per algorithm
     main(["--throughput", "--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "62", "--warmup", "110"])

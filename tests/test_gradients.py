@@ -91,6 +91,19 @@ def test_target_update_interval_counts_over_the_run():
     assert snapshots == expected
 
 
+def test_representation_interval_counts_over_the_run():
+    # ψ and the score head move only at every 2nd gradient step of the run; the critic and actor at every step.
+    model = _model(representation_interval=2)
+    start = model._n_updates
+    moved = []
+    for _ in range(4):
+        psi, heads, actor = _params(model.representation), _params(model.critic), _params(model.actor)
+        model.train(gradient_steps=1, batch_size=32)
+        assert _changed(heads, model.critic) and _changed(actor, model.actor)
+        moved.append(_changed(psi, model.representation))
+    assert moved == [(start + i) % 2 == 0 for i in range(4)]
+
+
 @pytest.mark.parametrize("options", [dict(), dict(psi_target_mode="ema"), dict(critic_trains_psi=True)])
 def test_train_restores_requires_grad(options):
     # The actor loss freezes ψ and the heads for its backward pass; they must be trainable again afterwards.

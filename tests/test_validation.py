@@ -32,6 +32,8 @@ class _DiscreteObsEnv(_DictObsEnv):
     [
         (dict(feature_updates=-1), "feature_updates"),
         (dict(feature_updates=1.5), "feature_updates"),
+        (dict(representation_interval=0), "representation_interval"),
+        (dict(representation_interval=2.0), "representation_interval"),
         (dict(representation_lr=0.0), "representation_lr"),
         (dict(representation_lr=float("nan")), "representation_lr"),
         (dict(noise_schedule="exponential"), "noise_schedule"),

@@ -31,6 +31,7 @@ For short budgets the warm-up (``learning_starts``) of every algorithm is capped
 from __future__ import annotations
 
 import argparse
+import re
 import dataclasses
 from pathlib import Path
 
@@ -68,6 +69,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--throughput", action="store_true", help="measure env steps/s side by side instead")
     parser.add_argument("--warmup", type=int, default=300, help="throughput mode: untimed env steps first")
     parser.add_argument("--rounds", type=int, default=3, help="throughput mode: alternating rounds")
+    parser.add_argument(
+        "--compare",
+        nargs="+",
+        default=[],
+        metavar="LABEL=KWARGS",
+        help="throughput mode: more DiffRepSAC configurations timed in the same rounds, e.g. "
+        '"interval2=dict(representation_interval=2)"',
+    )
     parser.add_argument(
         "--diffrep-kwargs",
         default="dict()",
@@ -163,11 +172,14 @@ def main(argv: list[str] | None = None) -> None:
     if args.throughput:
         algos = args.algos or list(ALGORITHMS)
         steps = args.steps or 300
-        print(
-            throughput(
-                algos, args.envs or ["HalfCheetah-v5"], steps, args.warmup, args.rounds, evaluate_kwargs(args.diffrep_kwargs)
-            )
-        )
+        compare = {}
+        for item in args.compare:
+            match = re.fullmatch(r"([A-Za-z_][\w.-]*)=(.+)", item)
+            if match is None:
+                parser.error(f"--compare takes LABEL=KWARGS items (a label, then a dict), got {item!r}")
+            compare[match[1]] = evaluate_kwargs(match[2])
+        envs = args.envs or ["HalfCheetah-v5"]
+        print(throughput(algos, envs, steps, args.warmup, args.rounds, evaluate_kwargs(args.diffrep_kwargs), compare))
         return
     profile = PROFILES[args.profile] if args.profile else AD_HOC_PROFILE
     if not (args.envs or profile.envs):

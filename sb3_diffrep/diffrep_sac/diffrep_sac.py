@@ -151,6 +151,10 @@ class DiffRepSAC(SAC):
         Arguments passed explicitly (not ``None``) override the variant.
     :param feature_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
         (int >= 0; 0 freezes ψ). Default 1 (2024 code: 4)
+    :param representation_interval: Run the ``feature_updates`` representation updates only every this many gradient
+        steps, counted over the run (the critic and actor update at every step; in between they take a fresh
+        minibatch). Default 1 (both reference codes); 2 makes a gradient step about a quarter cheaper
+        (docs/perf-notes.md), at the sample-efficiency cost measured there
     :param representation_lr: Learning rate of ψ, the score head and the reward head (float or schedule).
         Default 3e-4 (2024 code: 3e-3, 2025 code: 1e-4)
     :param noise_schedule: ``"beta_cdf"`` (2024 code: ᾱ = 1 − BetaCDF(x; 0.3, 0.1), low noise only), ``"vp"``
@@ -234,6 +238,7 @@ class DiffRepSAC(SAC):
         use_sde_at_warmup: bool = False,
         variant: str | None = None,
         feature_updates: int | None = None,
+        representation_interval: int | None = None,
         representation_lr: float | Schedule | None = None,
         noise_schedule: str | None = None,
         n_noise_levels: int | None = None,
@@ -376,16 +381,17 @@ class DiffRepSAC(SAC):
 
     def _representation_step(self, batch_size: int, logs: dict[str, list[float]], step: int) -> ReplayBufferSamples:
         """
-        ``feature_updates`` score-matching updates of ψ, ζ (and the reward head), each on a fresh minibatch.
+        ``feature_updates`` score-matching updates of ψ, ζ (and the reward head), each on a fresh minibatch, at every
+        ``representation_interval``-th gradient step of the run (none at the others).
 
         :param batch_size: Minibatch size
         :param logs: Where to append the losses
         :param step: Gradient step (over the run), for error messages
-        :return: The last minibatch (a fresh one with ``feature_updates=0``), for the actor-critic updates, as in
-            the 2024 code
+        :return: The last minibatch (a fresh one when no update ran), for the actor-critic updates, as in the 2024 code
         """
         replay_data = None
-        for _ in range(self.feature_updates):
+        updates = self.feature_updates if step % self.representation_interval == 0 else 0
+        for _ in range(updates):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             losses = self._representation_losses(replay_data)
             for key in ("score_loss", "reward_loss", "psi_norm"):

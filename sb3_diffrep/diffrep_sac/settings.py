@@ -71,6 +71,7 @@ class DiffRepSettings:
     """
 
     feature_updates: int
+    representation_interval: int
     representation_lr: float | Schedule
     noise_schedule: str
     n_noise_levels: int
@@ -90,10 +91,14 @@ class DiffRepSettings:
         updates = self.feature_updates
         if isinstance(updates, bool) or not isinstance(updates, int | np.integer) or updates < 0:
             raise ValueError(f"feature_updates must be an int >= 0, got {updates!r}")
+        interval = self.representation_interval
+        if isinstance(interval, bool) or not isinstance(interval, int | np.integer) or interval < 1:
+            raise ValueError(f"representation_interval must be an int >= 1 (1: every gradient step), got {interval!r}")
         if not callable(self.representation_lr):
             check_positive("representation_lr", self.representation_lr, "a finite float > 0 or a schedule")
         checked: dict[str, Any] = dict(
             feature_updates=int(updates),
+            representation_interval=int(interval),
             score_target=check_choice("score_target", self.score_target, SCORE_TARGETS),
             reward_coef=check_coefficient("reward_coef", self.reward_coef),
             ortho_coef=check_coefficient("ortho_coef", self.ortho_coef),

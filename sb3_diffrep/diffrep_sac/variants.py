@@ -43,6 +43,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "neurips2024": dict(
         algorithm=dict(
             feature_updates=4,
+            representation_interval=1,
             representation_lr=3e-3,
             noise_schedule="beta_cdf",
             n_noise_levels=1000,
@@ -78,6 +79,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "spectral2025": dict(
         algorithm=dict(
             feature_updates=1,
+            representation_interval=1,
             representation_lr=1e-4,
             noise_schedule="vp",
             n_noise_levels=50,
