@@ -5,30 +5,26 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import io
-import math
 import pathlib
 import warnings
 from collections import defaultdict
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
-from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
-from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, polyak_update, update_learning_rate
-from stable_baselines3.common.vec_env import VecFrameStack, unwrap_vec_wrapper
+from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
 
 from sb3_diffrep.common.bonus import EllipticalBonus
-from sb3_diffrep.common.losses import denoising_score_matching_loss, orthonormality_regularizer
+from sb3_diffrep.common.losses import orthonormality_regularizer
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
+from sb3_diffrep.common.representation_learning import FiniteCheckingBuffer, RepresentationLearning, frozen
 from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.diffrep_sac.policies import (
     CnnPolicy,
@@ -45,21 +41,9 @@ from sb3_diffrep.diffrep_sac.settings import DiffRepSettings, check_bool, check_
 
 SelfDiffRepSAC = TypeVar("SelfDiffRepSAC", bound="DiffRepSAC")
 
-
-@contextmanager
-def _frozen(modules: list[th.nn.Module]) -> Iterator[None]:
-    """
-    Switch off ``requires_grad`` of the trainable parameters of ``modules`` inside the block (no gradient is computed
-    for them), and switch it back on afterwards for those parameters only.
-    """
-    parameters = [param for module in modules for param in module.parameters() if param.requires_grad]
-    for param in parameters:
-        param.requires_grad_(False)
-    try:
-        yield
-    finally:
-        for param in parameters:
-            param.requires_grad_(True)
+# The names these had when they were defined here (moved to sb3_diffrep.common.representation_learning).
+_frozen = frozen
+_FiniteCheckingBuffer = FiniteCheckingBuffer
 
 
 def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchObs:
@@ -71,41 +55,7 @@ def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchO
     return th.cat([first, second])
 
 
-class _FiniteCheckingBuffer:
-    """
-    Stands in for the replay buffer in SAC's ``_store_transition``: checks that what ``add`` is about to store
-    (observation, next observation — the terminal observation for an episode that ended — and reward, all
-    un-normalised as stored) is finite, then forwards the call.
-
-    :param buffer: The replay buffer
-    :param model: The model, for the env step in the error message
-    """
-
-    def __init__(self, buffer: ReplayBuffer, model: DiffRepSAC) -> None:
-        self.buffer, self.model = buffer, model
-
-    def add(self, obs: Any, next_obs: Any, action: np.ndarray, reward: np.ndarray, done: np.ndarray, infos: Any) -> None:
-        observations = [("observation", obs), ("next observation", next_obs)]
-        for name, values in [*observations, ("reward", reward)]:
-            for key, array in values.items() if isinstance(values, dict) else [(None, values)]:
-                self._check(name if key is None else f"{name}[{key!r}]", np.asarray(array), done)
-        self.buffer.add(obs, next_obs, action, reward, done, infos)
-
-    def _check(self, name: str, values: np.ndarray, done: np.ndarray) -> None:
-        finite = np.isfinite(values)
-        if finite.all():
-            return
-        env_indices = np.flatnonzero(~finite.reshape(finite.shape[0], -1).all(axis=1)).tolist()
-        ended = name.startswith("next") and bool(np.asarray(done)[env_indices].any())
-        terminal = " (the episode ended: infos[i]['terminal_observation'])" if ended else ""
-        raise ValueError(
-            f"Non-finite {name}{terminal} from the environment at env step {self.model.num_timesteps} (env index "
-            f"{env_indices}): {values[env_indices[0]]!r}; it was not stored in the replay buffer. Pass "
-            f"check_finite=False to store it anyway"
-        )
-
-
-class DiffRepSAC(SAC):
+class DiffRepSAC(RepresentationLearning, SAC):
     """
     Diffusion Spectral Representation (Diff-SR, "Diff-Rep") with Soft Actor-Critic.
 
@@ -157,6 +107,9 @@ class DiffRepSAC(SAC):
         (docs/perf-notes.md), at the sample-efficiency cost measured there
     :param representation_lr: Learning rate of ψ, the score head and the reward head (float or schedule).
         Default 3e-4 (2024 code: 3e-3, 2025 code: 1e-4)
+    :param representation_pretrain_steps: Score-matching updates of ψ (and of the score and reward heads) on the
+        warm-up transitions, each on a fresh minibatch, before the first critic update (at the model's first gradient
+        step only: a loaded or resumed model does not pre-train again). Default 0 (none, as both reference codes)
     :param noise_schedule: ``"beta_cdf"`` (2024 code: ᾱ = 1 − BetaCDF(x; 0.3, 0.1), low noise only), ``"vp"``
         (2025 code), ``"linear"`` (DDPM) or ``"cosine"``. Default ``"beta_cdf"``
     :param n_noise_levels: Number of noise levels of the schedule. Default 1000
@@ -240,6 +193,7 @@ class DiffRepSAC(SAC):
         feature_updates: int | None = None,
         representation_interval: int | None = None,
         representation_lr: float | Schedule | None = None,
+        representation_pretrain_steps: int | None = None,
         noise_schedule: str | None = None,
         n_noise_levels: int | None = None,
         noise_scale: float | None = None,
@@ -293,15 +247,7 @@ class DiffRepSAC(SAC):
         self.noise_schedule = self.__dict__.pop("noise_schedule_name", self.noise_schedule)
         self._detect_frame_stack()
         super()._setup_model()
-        if isinstance(self.replay_buffer, NStepReplayBuffer):
-            raise ValueError(
-                f"DiffRepSAC does not support n-step returns (n_steps={self.n_steps}, {type(self.replay_buffer).__name__}): "
-                f"SB3's n-step buffer returns s_(t+n) as the next observation and the n-step return as the reward, so the "
-                f"score model would learn P(s_(t+n)|s, a) and the reward head n-step returns. Use n_steps=1"
-            )
-        self.diffusion_schedule = NoiseSchedule(self.noise_schedule, self.n_noise_levels, self.noise_scale, device=self.device)
-        self.representation_lr_schedule = FloatSchedule(self.representation_lr)
-        update_learning_rate(self.representation.optimizer, self.representation_lr_schedule(1.0))
+        self._setup_representation_learning()
         self.ucb_bonus = None
         if self.ucb_coef > 0:
             self.ucb_bonus = EllipticalBonus(
@@ -311,19 +257,6 @@ class DiffRepSAC(SAC):
                 momentum=self.ucb_momentum,
                 update_interval=self.ucb_update_interval,
             ).to(self.device)
-
-    def _detect_frame_stack(self) -> None:
-        """
-        With vector (or ``Dict``) observations stacked by ``VecFrameStack`` (the zoo's ``frame_stack``), diffuse only the
-        newest frame of the next observation: set ``policy_kwargs["stacked_frames"]`` to the stack size unless given.
-        """
-        if self.env is None or "stacked_frames" in self.policy_kwargs:
-            return
-        frame_stack = unwrap_vec_wrapper(self.env, VecFrameStack)
-        space = self.observation_space
-        vector = isinstance(space, spaces.Dict) or (isinstance(space, spaces.Box) and len(space.shape) == 1)
-        if isinstance(frame_stack, VecFrameStack) and vector:
-            self.policy_kwargs["stacked_frames"] = frame_stack.stacked_obs.n_stack
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
@@ -357,10 +290,10 @@ class DiffRepSAC(SAC):
         if self.ent_coef_optimizer is not None:
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
-        representation_lr = self.representation_lr_schedule(self._current_progress_remaining)
-        update_learning_rate(self.representation.optimizer, representation_lr)
+        representation_lr = self._update_representation_learning_rate()
 
         logs: dict[str, list[float]] = defaultdict(list)
+        self._pretrain_representation(batch_size, logs)
         for step in range(self._n_updates, self._n_updates + gradient_steps):
             replay_data = self._representation_step(batch_size, logs, step)
             if self.use_sde:
@@ -378,54 +311,6 @@ class DiffRepSAC(SAC):
         self.logger.record("train/representation_lr", representation_lr)
         for key, values in logs.items():
             self.logger.record(f"train/{key}", float(np.mean(values)))
-
-    def _representation_step(self, batch_size: int, logs: dict[str, list[float]], step: int) -> ReplayBufferSamples:
-        """
-        ``feature_updates`` score-matching updates of ψ, ζ (and the reward head), each on a fresh minibatch, at every
-        ``representation_interval``-th gradient step of the run (none at the others).
-
-        :param batch_size: Minibatch size
-        :param logs: Where to append the losses
-        :param step: Gradient step (over the run), for error messages
-        :return: The last minibatch (a fresh one when no update ran), for the actor-critic updates, as in the 2024 code
-        """
-        replay_data = None
-        updates = self.feature_updates if step % self.representation_interval == 0 else 0
-        for _ in range(updates):
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            losses = self._representation_losses(replay_data)
-            for key in ("score_loss", "reward_loss", "psi_norm"):
-                if key in losses:
-                    logs[key].append(self._check_loss(key, losses[key].item(), step))
-            self.representation.optimizer.zero_grad()
-            losses["loss"].backward()
-            self.representation.optimizer.step()
-        if replay_data is None:
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-        return replay_data
-
-    def _representation_losses(self, replay_data: ReplayBufferSamples) -> dict[str, th.Tensor]:
-        """
-        Representation objective on one minibatch: denoising score matching of the next state with the factorised
-        score ψ(s,a)ᵀζ(s̃′, β) (paper Sec. 3.2), plus the optional reward-prediction loss on ψ.
-
-        :param replay_data: A minibatch
-        :return: ``{"loss": total, "score_loss": ..., "reward_loss": ... (if enabled), "psi_norm": ...}``
-        """
-        psi = self.representation.psi(replay_data.observations, replay_data.actions)
-        next_state = self.policy.diffusion_target(replay_data.next_observations)
-        levels = self.diffusion_schedule.sample_levels(next_state.shape[0])
-        noisy_next_state, noise, alpha_bar = self.diffusion_schedule.perturb(next_state, levels)
-        prediction = self.representation.score_head(psi, noisy_next_state, levels, alpha_bar)
-        score_loss = denoising_score_matching_loss(prediction, noise, alpha_bar, self.noise_scale, self.score_target)
-        losses = {"score_loss": score_loss, "loss": score_loss, "psi_norm": psi.detach().norm(dim=-1).mean()}
-        if self.representation.reward_head is not None:
-            # r ≈ R(ψ(s,a)), an RFF head of its own on the shared ψ: pushes the reward into what ψ encodes, so that the
-            # critic's features can express it (the linear-MDP assumption r = θ_rᵀφ, with φ learned, not shared).
-            reward_loss = F.mse_loss(self.representation.reward_head(psi), replay_data.rewards)
-            losses["reward_loss"] = reward_loss
-            losses["loss"] = score_loss + self.reward_coef * reward_loss
-        return losses
 
     def _entropy_coefficient_step(self, log_prob: th.Tensor, logs: dict[str, list[float]], step: int = 0) -> th.Tensor:
         """
@@ -546,7 +431,7 @@ class DiffRepSAC(SAC):
         :param logs: Where to append the loss
         :param step: Gradient step (over the run), for error messages
         """
-        with _frozen([self.critic, self.critic.psi]):
+        with frozen([self.critic, self.critic.psi]):
             q_values_pi = th.cat(self.critic(observations, actions_pi), dim=1)
         min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
         actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
@@ -568,56 +453,6 @@ class DiffRepSAC(SAC):
         if self._encoder_params:
             polyak_update(self._encoder_params, self._target_encoder_params, self.encoder_tau)
             polyak_update(self._encoder_stats, self._target_encoder_stats, 1.0)
-
-    def _sample_action(
-        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """SAC's action sampling, plus ``exploration_epsilon``-greedy uniform actions after ``learning_starts``."""
-        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
-        if self.exploration_epsilon > 0 and self.num_timesteps >= learning_starts:
-            explore = self.action_space.np_random.random(n_envs) < self.exploration_epsilon
-            if explore.any():
-                random_action = np.array([self.action_space.sample() for _ in range(int(explore.sum()))])
-                buffer_action = buffer_action.copy()
-                buffer_action[explore] = self.policy.scale_action(random_action)
-                action = self.policy.unscale_action(buffer_action)
-        return action, buffer_action
-
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        """SAC's transition storage; with ``check_finite``, what the buffer would store is checked first."""
-        if self.check_finite:
-            replay_buffer = _FiniteCheckingBuffer(replay_buffer, self)  # type: ignore[assignment]
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-
-    def _check_loss(self, name: str, value: float, step: int) -> float:
-        """Raise if a loss is not finite (when ``check_finite``); return it unchanged otherwise."""
-        if self.check_finite and not math.isfinite(value):
-            raise ValueError(
-                f"Non-finite {name} ({value}) at gradient step {step} (env step {self.num_timesteps}); no optimizer was "
-                f"stepped with it. Check the observations and rewards (e.g. with VecNormalize or VecCheckNan), or lower "
-                f"the learning rates"
-            )
-        return value
-
-    def _actor_action_log_prob(self, observations: PyTorchObs, step: int) -> tuple[th.Tensor, th.Tensor]:
-        """``actor.action_log_prob``, turning torch's distribution-argument error into one that names the step."""
-        try:
-            return self.actor.action_log_prob(observations)
-        except ValueError as error:
-            if not self.check_finite:
-                raise
-            raise ValueError(
-                f"Non-finite actor output (the Gaussian's mean or std) at gradient step {step} (env step "
-                f"{self.num_timesteps}); the actor's parameters have diverged"
-            ) from error
 
     def sample_next_observations(
         self,

@@ -29,6 +29,7 @@ from sb3_diffrep.diffrep_sac.settings import PSI_TARGET_MODES, check_bool, check
 
 __all__ = [
     "PSI_TARGET_MODES",
+    "REPRESENTATION_OPTIONS",
     "CnnPolicy",
     "DiffRepActor",
     "DiffRepCnnPolicy",
@@ -39,24 +40,27 @@ __all__ = [
     "MlpPolicy",
     "MultiInputPolicy",
     "PsiNetwork",
+    "RepresentationPolicyMixin",
     "check_action_space",
+    "check_arch",
+    "check_positive_int",
 ]
 
 
-def check_action_space(action_space: spaces.Space) -> spaces.Box:
-    """:return: ``action_space`` if it is a ``Box``; raise a ``ValueError`` that names it otherwise"""
+def check_action_space(action_space: spaces.Space, algorithm: str = "DiffRepSAC") -> spaces.Box:
+    """:return: ``action_space`` if it is a ``Box``; raise a ``ValueError`` that names it (and ``algorithm``) otherwise"""
     if not isinstance(action_space, spaces.Box):
-        raise ValueError(f"DiffRepSAC supports Box (continuous) action spaces only, got {action_space}")
+        raise ValueError(f"{algorithm} supports Box (continuous) action spaces only, got {action_space}")
     return action_space
 
 
-def _check_positive_int(name: str, value: Any) -> int:
+def check_positive_int(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
         raise ValueError(f"{name} must be an int > 0, got {value!r}")
     return value
 
 
-def _check_arch(name: str, value: Any, allow_empty: bool = True) -> list[int]:
+def check_arch(name: str, value: Any, allow_empty: bool = True) -> list[int]:
     if not isinstance(value, list | tuple) or not all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in value):
         raise ValueError(f"{name} must be a list of positive ints (layer widths), got {value!r}")
     if not allow_empty and len(value) == 0:
@@ -73,7 +77,7 @@ def _critic_arch(critic_net_arch: list[int] | None, net_arch: list[int] | dict[s
         critic_net_arch = list(net_arch["qf"])
     elif critic_net_arch is None and isinstance(net_arch, list | tuple):
         critic_net_arch = list(net_arch)
-    return _check_arch("policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, False)
+    return check_arch("policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, False)
 
 
 def _check_psi_routing(psi_target_mode: Any, critic_trains_psi: Any) -> tuple[str, bool]:
@@ -94,7 +98,7 @@ def _resolve_psi_dim(psi_dim: int | None, feature_dim: int | None) -> int:
             raise ValueError("policy_kwargs: give psi_dim only (feature_dim is its deprecated name), not both")
         warnings.warn("policy_kwargs['feature_dim'] is deprecated: use 'psi_dim'", DeprecationWarning, stacklevel=3)
         psi_dim = feature_dim
-    return _check_positive_int("policy_kwargs['psi_dim']", 256 if psi_dim is None else psi_dim)
+    return check_positive_int("policy_kwargs['psi_dim']", 256 if psi_dim is None else psi_dim)
 
 
 class PsiNetwork(BaseModel):
@@ -304,6 +308,156 @@ class DiffRepActor(Actor):
         return data
 
 
+#: Representation options of the policy constructors, set by :meth:`RepresentationPolicyMixin._set_representation_options`.
+REPRESENTATION_OPTIONS = (
+    "psi_dim",
+    "feature_dim",
+    "psi_net_arch",
+    "score_net_arch",
+    "rff_dim",
+    "rff_kind",
+    "layer_norm",
+    "representation_activation_fn",
+    "score_model",
+    "noise_embedding",
+    "noise_embedding_dim",
+    "reward_head",
+    "stacked_frames",
+    "representation_lr",
+    "psi_input_embedding",
+)
+
+
+class RepresentationPolicyMixin:
+    """
+    The representation side of a Diff-SR policy (``DiffRepSACPolicy``, ``DiffRepCrossQPolicy``): its options, checked
+    once, and the builders of ψ, the score head and the reward head. Put it before the SB3 policy in the bases.
+    """
+
+    # Set by SB3's BasePolicy (declared for the reader and mypy).
+    observation_space: spaces.Space
+    action_space: spaces.Space
+    normalize_images: bool
+    device: th.device
+    diffusion_target: DiffusionTarget
+    diffusion_target_keys: list[str] | None
+
+    def _set_representation_options(
+        self,
+        psi_dim: int | None,
+        feature_dim: int | None,
+        psi_net_arch: list[int] | None,
+        score_net_arch: list[int] | None,
+        rff_dim: int | None,
+        rff_kind: str,
+        layer_norm: bool,
+        representation_activation_fn: type[nn.Module],
+        score_model: str,
+        noise_embedding: str,
+        noise_embedding_dim: int,
+        reward_head: bool,
+        stacked_frames: int,
+        representation_lr: float | Schedule,
+        psi_input_embedding: int | None,
+        reward_net_arch: list[int],
+    ) -> None:
+        """Check and set the representation options (see ``DiffRepSACPolicy`` for their meaning)."""
+        self.psi_dim = psi_dim = _resolve_psi_dim(psi_dim, feature_dim)
+        self.psi_net_arch = check_arch("policy_kwargs['psi_net_arch']", [256] if psi_net_arch is None else psi_net_arch)
+        self.score_net_arch = check_arch(
+            "policy_kwargs['score_net_arch']", [512] if score_net_arch is None else score_net_arch
+        )
+        self.rff_dim = check_positive_int("policy_kwargs['rff_dim']", psi_dim if rff_dim is None else rff_dim)
+        self.rff_kind, self.layer_norm = rff_kind, bool(layer_norm)
+        self.representation_activation_fn = representation_activation_fn
+        self.score_model, self.noise_embedding, self.noise_embedding_dim = score_model, noise_embedding, noise_embedding_dim
+        self.reward_head = bool(reward_head)
+        self.reward_net_arch = reward_net_arch
+        self.stacked_frames = stacked_frames
+        self.representation_lr = representation_lr
+        self.psi_input_embedding = psi_input_embedding
+        if psi_input_embedding is not None:
+            check_positive_int("policy_kwargs['psi_input_embedding']", psi_input_embedding)
+
+    def _representation_constructor_parameters(self) -> dict[str, Any]:
+        """:return: The representation options, as the policy constructor takes them"""
+        return dict(
+            psi_dim=self.psi_dim,
+            psi_net_arch=self.psi_net_arch,
+            score_net_arch=self.score_net_arch,
+            rff_dim=self.rff_dim,
+            rff_kind=self.rff_kind,
+            layer_norm=self.layer_norm,
+            representation_activation_fn=self.representation_activation_fn,
+            score_model=self.score_model,
+            noise_embedding=self.noise_embedding,
+            noise_embedding_dim=self.noise_embedding_dim,
+            reward_head=self.reward_head,
+            stacked_frames=self.stacked_frames,
+            # the initial value: a schedule (the algorithm follows it) need not pickle with a policy-only save
+            representation_lr=float(FloatSchedule(self.representation_lr)(1.0)),
+            psi_input_embedding=self.psi_input_embedding,
+        )
+
+    def make_representation_optimizer(
+        self,
+        representation: DiffRepRepresentation,
+        optimizer_class: type[th.optim.Optimizer],
+        optimizer_kwargs: dict[str, Any],
+    ) -> th.optim.Optimizer:
+        """:return: The optimizer of ψ, the score head and the reward head, at the initial ``representation_lr``"""
+        return optimizer_class(representation.parameters(), lr=FloatSchedule(self.representation_lr)(1.0), **optimizer_kwargs)  # type: ignore[call-arg]
+
+    def make_psi(self) -> PsiNetwork:
+        """:return: A new ψ network with its own features extractor"""
+        features_extractor = self.make_features_extractor()
+        return PsiNetwork(
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            psi_dim=self.psi_dim,
+            net_arch=self.psi_net_arch,
+            activation_fn=self.representation_activation_fn,
+            layer_norm=self.layer_norm,
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            normalize_images=self.normalize_images,
+            input_embedding=self.psi_input_embedding,
+        ).to(self.device)
+
+    def make_representation(self) -> DiffRepRepresentation:
+        """
+        Build ψ, the score head and (optionally) the reward head, and set ``self.diffusion_target`` (what the score
+        head diffuses; it holds the Polyak copy of ψ's encoder for image observations).
+
+        :return: The representation
+        """
+        psi = self.make_psi()
+        assert psi.features_extractor is not None
+        self.diffusion_target = make_diffusion_target(
+            self.observation_space,
+            psi.features_extractor,
+            normalize_images=self.normalize_images,
+            keys=self.diffusion_target_keys,
+            stacked_frames=self.stacked_frames,
+        ).to(self.device)
+        score_head = make_score_head(
+            self.score_model,
+            state_dim=self.diffusion_target.output_dim,
+            psi_dim=self.psi_dim,
+            net_arch=self.score_net_arch,
+            activation_fn=self.representation_activation_fn,
+            noise_embedding=self.noise_embedding,
+            noise_embedding_dim=self.noise_embedding_dim,
+            layer_norm=self.layer_norm,
+        )
+        reward_head = None
+        if self.reward_head:
+            reward_head = RFFHead(
+                self.psi_dim, self.rff_dim, self.reward_net_arch, kind=self.rff_kind, layer_norm=self.layer_norm
+            )
+        return DiffRepRepresentation(psi, score_head, reward_head).to(self.device)
+
+
 #: Arguments that DiffRepSACPolicy passes on to SACPolicy unchanged (``optimizer_kwargs`` gets a default first).
 _SAC_POLICY_ARGUMENTS = (
     "net_arch",
@@ -321,7 +475,7 @@ _SAC_POLICY_ARGUMENTS = (
 )
 
 
-class DiffRepSACPolicy(SACPolicy):
+class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
     """
     Policy class for DiffRepSAC: SB3's SAC actor, the Diff-SR representation and the RFF critic.
 
@@ -432,25 +586,13 @@ class DiffRepSACPolicy(SACPolicy):
         arguments = locals()
         check_action_space(action_space)
         check_bool("policy_kwargs['share_features_extractor']", share_features_extractor)
-        self.psi_dim = psi_dim = _resolve_psi_dim(psi_dim, feature_dim)
-        self.psi_net_arch = _check_arch("policy_kwargs['psi_net_arch']", [256] if psi_net_arch is None else psi_net_arch)
-        self.score_net_arch = _check_arch(
-            "policy_kwargs['score_net_arch']", [512] if score_net_arch is None else score_net_arch
-        )
         self.critic_net_arch = _critic_arch(critic_net_arch, net_arch)
-        self.n_critics = _check_positive_int("policy_kwargs['n_critics']", n_critics)
-        self.rff_dim = _check_positive_int("policy_kwargs['rff_dim']", psi_dim if rff_dim is None else rff_dim)
-        self.rff_kind, self.layer_norm = rff_kind, bool(layer_norm)
-        self.representation_activation_fn = representation_activation_fn
-        self.score_model, self.noise_embedding, self.noise_embedding_dim = score_model, noise_embedding, noise_embedding_dim
-        self.reward_head = bool(reward_head)
+        self.n_critics = check_positive_int("policy_kwargs['n_critics']", n_critics)
+        self._set_representation_options(
+            **{name: arguments[name] for name in REPRESENTATION_OPTIONS}, reward_net_arch=self.critic_net_arch
+        )
         self.psi_target_mode, self.critic_trains_psi = _check_psi_routing(psi_target_mode, critic_trains_psi)
         self.diffusion_target_keys = None if diffusion_target_keys is None else list(diffusion_target_keys)
-        self.stacked_frames = stacked_frames
-        self.representation_lr = representation_lr
-        self.psi_input_embedding = psi_input_embedding
-        if psi_input_embedding is not None:
-            _check_positive_int("policy_kwargs['psi_input_embedding']", psi_input_embedding)
         self.actor_options = dict(
             log_std_bounds=actor_log_std_bounds, layer_norm=actor_layer_norm, ortho_init=actor_ortho_init
         )
@@ -478,10 +620,8 @@ class DiffRepSACPolicy(SACPolicy):
 
         if not self.share_features_extractor:
             self.representation = self.make_representation()
-        self.representation.optimizer = self.optimizer_class(
-            self.representation.parameters(),
-            lr=FloatSchedule(self.representation_lr)(1.0),
-            **self.optimizer_kwargs,  # type: ignore[call-arg]
+        self.representation.optimizer = self.make_representation_optimizer(
+            self.representation, self.optimizer_class, self.optimizer_kwargs
         )
         if self.psi_target_mode == "online":
             self.psi_target = None
@@ -509,55 +649,6 @@ class DiffRepSACPolicy(SACPolicy):
         detach_features = features_extractor is not None  # a shared extractor: ψ's
         return DiffRepActor(**actor_kwargs, **self.actor_options, detach_features=detach_features).to(self.device)
 
-    def make_psi(self) -> PsiNetwork:
-        """:return: A new ψ network with its own features extractor"""
-        features_extractor = self.make_features_extractor()
-        return PsiNetwork(
-            self.observation_space,
-            self.action_space,  # type: ignore[arg-type]
-            psi_dim=self.psi_dim,
-            net_arch=self.psi_net_arch,
-            activation_fn=self.representation_activation_fn,
-            layer_norm=self.layer_norm,
-            features_extractor=features_extractor,
-            features_dim=features_extractor.features_dim,
-            normalize_images=self.normalize_images,
-            input_embedding=self.psi_input_embedding,
-        ).to(self.device)
-
-    def make_representation(self) -> DiffRepRepresentation:
-        """
-        Build ψ, the score head and (optionally) the reward head, and set ``self.diffusion_target`` (what the score
-        head diffuses; it holds the Polyak copy of ψ's encoder for image observations).
-
-        :return: The representation
-        """
-        psi = self.make_psi()
-        assert psi.features_extractor is not None
-        self.diffusion_target = make_diffusion_target(
-            self.observation_space,
-            psi.features_extractor,
-            normalize_images=self.normalize_images,
-            keys=self.diffusion_target_keys,
-            stacked_frames=self.stacked_frames,
-        ).to(self.device)
-        score_head = make_score_head(
-            self.score_model,
-            state_dim=self.diffusion_target.output_dim,
-            psi_dim=self.psi_dim,
-            net_arch=self.score_net_arch,
-            activation_fn=self.representation_activation_fn,
-            noise_embedding=self.noise_embedding,
-            noise_embedding_dim=self.noise_embedding_dim,
-            layer_norm=self.layer_norm,
-        )
-        reward_head = None
-        if self.reward_head:
-            reward_head = RFFHead(
-                self.psi_dim, self.rff_dim, self.critic_net_arch, kind=self.rff_kind, layer_norm=self.layer_norm
-            )
-        return DiffRepRepresentation(psi, score_head, reward_head).to(self.device)
-
     def make_critic(  # type: ignore[override]
         self, features_extractor: BaseFeaturesExtractor | None = None, psi: PsiNetwork | None = None
     ) -> DiffRepCritic:
@@ -582,25 +673,11 @@ class DiffRepSACPolicy(SACPolicy):
         data.update(
             share_features_extractor=self.share_features_extractor,
             normalize_images=self.normalize_images,
-            psi_dim=self.psi_dim,
-            psi_net_arch=self.psi_net_arch,
-            score_net_arch=self.score_net_arch,
+            **self._representation_constructor_parameters(),
             critic_net_arch=self.critic_net_arch,
-            rff_dim=self.rff_dim,
-            rff_kind=self.rff_kind,
-            layer_norm=self.layer_norm,
-            representation_activation_fn=self.representation_activation_fn,
-            score_model=self.score_model,
-            noise_embedding=self.noise_embedding,
-            noise_embedding_dim=self.noise_embedding_dim,
-            reward_head=self.reward_head,
             psi_target_mode=self.psi_target_mode,
             critic_trains_psi=self.critic_trains_psi,
             diffusion_target_keys=self.diffusion_target_keys,
-            stacked_frames=self.stacked_frames,
-            # the initial value: a schedule (DiffRepSAC follows it) need not pickle with a policy-only save
-            representation_lr=float(FloatSchedule(self.representation_lr)(1.0)),
-            psi_input_embedding=self.psi_input_embedding,
             actor_log_std_bounds=self.actor_options["log_std_bounds"],
             actor_layer_norm=self.actor_options["layer_norm"],
             actor_ortho_init=self.actor_options["ortho_init"],

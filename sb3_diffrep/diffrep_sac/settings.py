@@ -1,6 +1,6 @@
 """
-The Diff-SR settings of ``DiffRepSAC``, resolved (explicit argument > ``policy_kwargs`` entry > variant > library
-default) and validated in one place.
+The Diff-SR settings of ``DiffRepSAC`` (and of ``DiffRepCrossQ``, which fixes some of them), resolved (explicit
+argument > ``policy_kwargs`` entry > variant > library default) and validated in one place.
 
 Settings that a building block receives and checks itself when the model is built are not checked again here:
 the noise schedule and its level count, ``noise_scale`` and the UCB constants (:mod:`sb3_diffrep.common`), and the
@@ -19,6 +19,7 @@ import numpy as np
 from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_diffrep.common.losses import SCORE_TARGETS
+from sb3_diffrep.common.representation_learning import check_pretrain_steps
 from sb3_diffrep.diffrep_sac.variants import LIBRARY_DEFAULTS, VARIANTS
 
 PSI_TARGET_MODES = ("online", "ema_next", "ema")
@@ -73,6 +74,7 @@ class DiffRepSettings:
     feature_updates: int
     representation_interval: int
     representation_lr: float | Schedule
+    representation_pretrain_steps: int
     noise_schedule: str
     n_noise_levels: int
     noise_scale: float
@@ -98,6 +100,7 @@ class DiffRepSettings:
             check_positive("representation_lr", self.representation_lr, "a finite float > 0 or a schedule")
         checked: dict[str, Any] = dict(
             feature_updates=int(updates),
+            representation_pretrain_steps=check_pretrain_steps(self.representation_pretrain_steps),
             representation_interval=int(interval),
             score_target=check_choice("score_target", self.score_target, SCORE_TARGETS),
             reward_coef=check_coefficient("reward_coef", self.reward_coef),

@@ -120,10 +120,12 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
 #: ε-greedy; SB3's SAC losses (½ Σ MSE critic loss, log-α temperature loss) and SB3's actor. The policy's defaults
 #: add the sixth change, the energy score head (``score_model="energy"``: 2× cheaper per gradient step on
 #: HalfCheetah-v5, same sample efficiency on the quick profile). ``psi_tau=None`` means "the same as ``tau``".
+#: ``representation_pretrain_steps`` (0: none) is in no reference code.
 LIBRARY_DEFAULTS: dict[str, Any] = {
     **VARIANTS["neurips2024"]["algorithm"],
     "feature_updates": 1,
     "representation_lr": 3e-4,
+    "representation_pretrain_steps": 0,
     "reward_coef": 0.1,
     "exploration_epsilon": 0.0,
     "critic_loss_coef": 0.5,
