@@ -37,13 +37,16 @@ def compile_modules(model: DiffRepSAC) -> None:
             module.compile(dynamic=False)
 
 
-def count_flops(model) -> float:
-    """:return: Floating-point operations of one gradient step (torch's FlopCounterMode: matmuls and convolutions), in MFLOP"""
+def count_flops(model, steps: int = 2) -> float:
+    """
+    :param steps: Gradient steps to count over (2 covers both kinds of step of ``representation_interval=2``)
+    :return: Floating-point operations per gradient step (torch's FlopCounterMode: matmuls and convolutions), in MFLOP
+    """
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter:
-        model.train(gradient_steps=1, batch_size=256)
-    return counter.get_total_flops() / 1e6
+        model.train(gradient_steps=steps, batch_size=256)
+    return counter.get_total_flops() / 1e6 / steps
 
 
 def time_steps(model, n: int) -> float:
