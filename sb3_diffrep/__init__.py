@@ -2,10 +2,11 @@
 
 import os
 
+from sb3_diffrep.diffrep_crossq import DiffRepCrossQ
 from sb3_diffrep.diffrep_sac import DiffRepSAC
 
 version_file = os.path.join(os.path.dirname(__file__), "version.txt")
 with open(version_file) as file_handler:
     __version__ = file_handler.read().strip()
 
-__all__ = ["DiffRepSAC", "__version__"]
+__all__ = ["DiffRepCrossQ", "DiffRepSAC", "__version__"]

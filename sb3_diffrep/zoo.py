@@ -1,15 +1,17 @@
 """
-rl-baselines3-zoo entry point that knows ``diffrep_sac``.
+rl-baselines3-zoo entry point that knows ``diffrep_sac`` and ``diffrep_crossq``.
 
 rl_zoo3 2.9 has no plugin mechanism: ``--algo`` choices are read from ``rl_zoo3.ALGOS`` when the parser is built,
-and the default hyperparameter file is looked up inside the rl_zoo3 package. This module registers DiffRepSAC
-in the zoo's tables (the mechanism the zoo documents for SBX), points ``train`` at our shipped
-``zoo_hyperparams/diffrep_sac.yml`` when no ``-conf/--conf-file`` is given, then hands over to the zoo
+and the default hyperparameter file is looked up inside the rl_zoo3 package. This module registers DiffRepSAC and
+DiffRepCrossQ in the zoo's tables (the mechanism the zoo documents for SBX), points ``train`` at our shipped
+``zoo_hyperparams/<algo>.yml`` when no ``-conf/--conf-file`` is given, then hands over to the zoo
 unchanged. Every zoo flag passes through, and the stock algorithms (sac, tqc, crossq, ...) work the same way.
+Hyperparameter optimisation (``-optimize``) has a sampler for ``diffrep_sac`` only (rl_zoo3 has none for CrossQ).
 
 Usage::
 
     python -m sb3_diffrep.zoo train --algo diffrep_sac --env Pendulum-v1 -f logs
+    python -m sb3_diffrep.zoo train --algo diffrep_crossq --env Pendulum-v1 -f logs
     python -m sb3_diffrep.zoo enjoy --algo diffrep_sac --env Pendulum-v1 -f logs --no-render
     diffrep-zoo record_video --algo diffrep_sac --env Pendulum-v1 -f logs -n 200
 """
@@ -33,24 +35,29 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER, 
 
 from sb3_diffrep.envs import register_robotics_envs  # importing it registers SlimHumanoid-v5 and the POMDP ids
 from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES
+from sb3_diffrep.diffrep_crossq import DiffRepCrossQ
 from sb3_diffrep.diffrep_sac import DiffRepSAC
 
 ALGO_NAME = "diffrep_sac"
 CONFIG_NAME = f"{ALGO_NAME}.yml"
+#: The algorithms this entry point adds to the zoo, each with its shipped ``zoo_hyperparams/<name>.yml``.
+ALGORITHMS: dict[str, type[DiffRepSAC] | type[DiffRepCrossQ]] = {"diffrep_sac": DiffRepSAC, "diffrep_crossq": DiffRepCrossQ}
 
 
-def shipped_config_path() -> Path:
+def shipped_config_path(algo: str = ALGO_NAME) -> Path:
     """
-    :return: Path of the shipped ``diffrep_sac.yml``: inside the installed package (wheel), or the top-level
+    :param algo: One of :data:`ALGORITHMS`
+    :return: Path of the shipped ``<algo>.yml``: inside the installed package (wheel), or the top-level
         ``zoo_hyperparams/`` folder of a source checkout (editable install)
     """
+    if algo not in ALGORITHMS:
+        raise ValueError(f"No shipped zoo hyperparameters for algo {algo!r}: expected one of {list(ALGORITHMS)}")
+    name = f"{algo}.yml"
     here = Path(__file__).resolve().parent
-    for candidate in (here / "zoo_hyperparams" / CONFIG_NAME, here.parent / "zoo_hyperparams" / CONFIG_NAME):
+    for candidate in (here / "zoo_hyperparams" / name, here.parent / "zoo_hyperparams" / name):
         if candidate.is_file():
             return candidate
-    raise FileNotFoundError(
-        f"{CONFIG_NAME} not found next to the sb3_diffrep package nor in the source checkout ({here.parent})"
-    )
+    raise FileNotFoundError(f"{name} not found next to the sb3_diffrep package nor in the source checkout ({here.parent})")
 
 
 #: Names of the Diff-SR parameters the sampler adds to SAC's (as stored in the optuna trial).
@@ -132,9 +139,12 @@ class DiffRepExperimentManager(ExperimentManager):
 
 
 def register() -> None:
-    """Register DiffRepSAC in rl_zoo3's algorithm, sampler and converter tables and the robotics envs (idempotent)."""
+    """
+    Register DiffRepSAC and DiffRepCrossQ in rl_zoo3's algorithm table, DiffRepSAC's sampler and converter, and the
+    robotics envs (idempotent).
+    """
     register_robotics_envs()
-    rl_zoo3.ALGOS[ALGO_NAME] = DiffRepSAC
+    rl_zoo3.ALGOS.update(ALGORITHMS)
     HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_diffrep_sac_params
     HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_diffrep_sac_params  # type: ignore[assignment]
     rl_zoo3.train.ExperimentManager = DiffRepExperimentManager  # type: ignore[misc]
@@ -152,12 +162,14 @@ def _algo_of(args: Sequence[str]) -> str | None:
 def with_default_config(args: Sequence[str]) -> list[str]:
     """
     :param args: ``train`` arguments
-    :return: The arguments, plus ``--conf-file <shipped yml>`` when ``--algo diffrep_sac`` comes without a config
+    :return: The arguments, plus ``--conf-file <shipped yml>`` when ``--algo diffrep_sac`` (or ``diffrep_crossq``)
+        comes without a config
     """
     args = list(args)
     has_config = any(arg in ("-conf", "--conf-file") or arg.startswith("--conf-file=") for arg in args)
-    if _algo_of(args) == ALGO_NAME and not has_config:
-        args += ["--conf-file", str(shipped_config_path())]
+    algo = _algo_of(args)
+    if algo in ALGORITHMS and not has_config:
+        args += ["--conf-file", str(shipped_config_path(algo))]
     return args
 
 

@@ -29,7 +29,8 @@ def standard_tasks(*extra):
 def test_standard_profile_runs_and_budgets():
     budgets = {(task.env_id, task.name): task.steps for task in standard_tasks()}
     expected = {(env, label): 50_000 for env in ENVS for label in ("diffrep_sac", "sac_loop2024", "sac")}
-    expected |= {(env, "crossq"): 20_000 for env in ENVS} | {("HalfCheetah-v5", "crossq_zoo"): 20_000}
+    expected |= {(env, label): 20_000 for env in ENVS for label in ("crossq", "diffrep_crossq")}
+    expected |= {("HalfCheetah-v5", "crossq_zoo"): 20_000}
     assert budgets == expected
     tasks = standard_tasks()
     assert len(tasks) == 3 * len(expected) and {task.seed for task in tasks} == {0, 1, 2}

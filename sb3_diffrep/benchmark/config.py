@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_diffrep.envs import base_env_id, register_robotics_envs
+from sb3_diffrep.zoo import ALGORITHMS as SHIPPED_ALGORITHMS
 from sb3_diffrep.zoo import shipped_config_path
 
 #: Keys of the task definition: taken from the shipped ``diffrep_sac`` entry for every algorithm, where it sets them.
@@ -45,16 +46,16 @@ def _earlier_versions(env_id: str, keys: list[str]) -> list[str]:
 
 def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
     """
-    The hyperparameters an algorithm takes for a task: our shipped YAML for ``diffrep_sac``, rl_zoo3's YAML for the
-    others; the task's own entry, else the entry of the newest earlier version of the task (the zoo ships ``-v4``
-    MuJoCo and ``-v1`` Fetch keys only), else ``default``. A ``-MaskedVel-v5`` POMDP takes its task's entry.
+    The hyperparameters an algorithm takes for a task: our shipped YAML for ``diffrep_sac`` and ``diffrep_crossq``,
+    rl_zoo3's YAML for the others; the task's own entry, else the entry of the newest earlier version of the task (the
+    zoo ships ``-v4`` MuJoCo and ``-v1`` Fetch keys only), else ``default``. A ``-MaskedVel-v5`` POMDP takes its task's entry.
 
     :param algo: Algorithm name
     :param env_id: Gymnasium id
     :return: The YAML entry (not preprocessed)
     """
-    if algo == "diffrep_sac":
-        path = shipped_config_path()
+    if algo in SHIPPED_ALGORITHMS:
+        path = shipped_config_path(algo)
     else:
         import rl_zoo3
 

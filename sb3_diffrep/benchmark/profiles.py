@@ -119,6 +119,12 @@ STANDARD_LABELS: dict[str, Label] = {
         description="sb3-contrib CrossQ, rl_zoo3's entry without its net_arch: CrossQ's default critic (1024 wide)",
     ),
     "crossq_zoo": Label("crossq", description="sb3-contrib CrossQ, rl_zoo3's entry (2048-wide critic)"),
+    "diffrep_crossq": Label(
+        "diffrep_crossq",
+        drop_policy_kwargs=("net_arch",),
+        description="DiffRepCrossQ, the shipped entry without its net_arch: CrossQ's default critic (1024 wide), as the "
+        "crossq label",
+    ),
 }
 
 PROFILES: dict[str, Profile] = {
@@ -148,7 +154,11 @@ PROFILES: dict[str, Profile] = {
         eval_episodes=10,
         window=10_000,
         labels=STANDARD_LABELS,
-        budgets={"crossq": dict.fromkeys(STANDARD_ENVS, 20_000), "crossq_zoo": {"HalfCheetah-v5": 20_000}},
+        budgets={
+            "crossq": dict.fromkeys(STANDARD_ENVS, 20_000),
+            "crossq_zoo": {"HalfCheetah-v5": 20_000},
+            "diffrep_crossq": dict.fromkeys(STANDARD_ENVS, 20_000),
+        },
     ),
 }
 

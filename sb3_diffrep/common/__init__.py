@@ -10,7 +10,7 @@ from sb3_diffrep.common.diffusion_targets import (
 )
 from sb3_diffrep.common.losses import denoising_score_matching_loss, orthonormality_regularizer, score_from_prediction
 from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES, NoiseSchedule, make_alpha_bar
-from sb3_diffrep.common.rff import RandomFourierFeatures, RFFHead
+from sb3_diffrep.common.rff import PreNormRFFHead, RandomFourierFeatures, RFFHead
 from sb3_diffrep.common.sampling import ancestral_sample, annealed_langevin_sample, gaussian_mixture_score_fn
 from sb3_diffrep.common.score_heads import BilinearScoreHead, EnergyScoreHead, NoiseEmbedding, ScoreHead, make_score_head
 
@@ -24,6 +24,7 @@ __all__ = [
     "LatentTarget",
     "NoiseEmbedding",
     "NoiseSchedule",
+    "PreNormRFFHead",
     "RFFHead",
     "RandomFourierFeatures",
     "ScoreHead",

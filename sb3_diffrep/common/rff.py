@@ -7,9 +7,14 @@ then linear in ``φ``. As in both reference codes, the frequencies ``Ω`` are a 
 hidden layer ``ELU(W · RFF(ψ))`` absorbs the intractable normalisation ``exp(‖ψ‖²/2)/Z(s,a)``:
 
     φ(s,a) = ELU(W · RFF(ψ(s,a))),    Q(s,a) = wᵀ φ(s,a) + c.
+
+:class:`RFFHead` is that head (DiffRepSAC); :class:`PreNormRFFHead` is CrossQ's batch-renormalised MLP on the same
+RFF layer (DiffRepCrossQ).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import torch as th
 from torch import nn
@@ -97,3 +102,44 @@ class RFFHead(nn.Module):
     def forward(self, psi: th.Tensor) -> th.Tensor:
         phi, _ = self.features(psi)
         return self.output(phi)
+
+
+class PreNormRFFHead(nn.Module):
+    """
+    CrossQ's critic MLP on the RFF features of ψ: ``RFF → (norm → Linear → act) × len(net_arch) → norm → Linear(1)``,
+    a normalisation layer before every linear layer, as sb3-contrib's ``CrossQCritic`` places its ``BatchRenorm1d``
+    (``create_mlp(..., pre_linear_modules=[BatchRenorm1d])``). ``φ(s,a)`` is the output of the last activation and
+    ``Q = wᵀ norm(φ) + c``.
+
+    :param input_dim: Dimension of ψ
+    :param n_frequencies: Number of RFF frequencies
+    :param net_arch: Widths of the hidden layers between the RFF layer and the output (at least one)
+    :param norm_layer: Builds the normalisation layer of a width (e.g. ``partial(BatchRenorm1d, momentum=0.01)``)
+    :param kind: ``"sin"`` or ``"sincos"``
+    :param activation_fn: Activation of the hidden layers (ReLU, as CrossQ)
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        n_frequencies: int,
+        net_arch: list[int],
+        norm_layer: Callable[[int], nn.Module],
+        kind: str = "sin",
+        activation_fn: type[nn.Module] = nn.ReLU,
+    ) -> None:
+        super().__init__()
+        if len(net_arch) == 0:
+            raise ValueError("critic_net_arch must have at least one hidden layer (φ = act(W · norm(RFF(ψ))))")
+        self.rff = RandomFourierFeatures(input_dim, n_frequencies, kind)
+        layers: list[nn.Module] = []
+        last_dim = self.rff.output_dim
+        for width in net_arch:
+            layers += [norm_layer(last_dim), nn.Linear(last_dim, width), activation_fn()]
+            last_dim = width
+        self.hidden = nn.Sequential(*layers)
+        self.output = nn.Sequential(norm_layer(last_dim), nn.Linear(last_dim, 1))
+        self.features_dim = last_dim
+
+    def forward(self, psi: th.Tensor) -> th.Tensor:
+        return self.output(self.hidden(self.rff(psi)))

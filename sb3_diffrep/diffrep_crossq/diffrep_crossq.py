@@ -1,0 +1,390 @@
+"""DiffRepCrossQ: CrossQ on Diffusion Spectral Representations (Diff-SR)."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+from collections import defaultdict
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from sb3_contrib import CrossQ
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
+from torch.nn import functional as F
+
+from sb3_diffrep.common.representation_learning import RepresentationLearning, frozen
+from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQCritic, DiffRepCrossQPolicy, MlpPolicy, check_observation_space
+from sb3_diffrep.diffrep_sac import sampling
+from sb3_diffrep.diffrep_sac.policies import DiffRepRepresentation, check_action_space
+from sb3_diffrep.diffrep_sac.settings import DiffRepSettings, check_bool
+
+SelfDiffRepCrossQ = TypeVar("SelfDiffRepCrossQ", bound="DiffRepCrossQ")
+
+#: Diff-SR settings of DiffRepSAC that DiffRepCrossQ fixes, with the value it uses.
+FIXED_SETTINGS: dict[str, Any] = dict(
+    psi_target_mode="online",
+    psi_tau=None,
+    ortho_coef=0.0,
+    ucb_coef=0.0,
+    critic_loss_coef=0.5,
+    temperature_loss="log_alpha",
+)
+
+#: DiffRepSAC arguments that DiffRepCrossQ refuses (unless given the value it uses), and why.
+_REFUSED: dict[str, tuple[Any, str]] = {
+    "tau": (None, "CrossQ has no target networks (no Polyak update)"),
+    "target_update_interval": (None, "CrossQ has no target networks"),
+    "psi_target_mode": ("online", "CrossQ has no target networks: ψ is online for every critic and actor feature"),
+    "psi_tau": (None, "ψ has no Polyak copy (psi_target_mode='online' only)"),
+    "encoder_tau": (None, "image observations are not supported (CrossQ has MlpPolicy only)"),
+    "variant": (None, "the reference configurations are SAC/TD3 setups; pass the Diff-SR settings one by one"),
+    "ucb_coef": (0.0, "the UCB bonus is not implemented for DiffRepCrossQ"),
+    "ucb_regularization": (None, "the UCB bonus is not implemented for DiffRepCrossQ"),
+    "ucb_momentum": (None, "the UCB bonus is not implemented for DiffRepCrossQ"),
+    "ucb_update_interval": (None, "the UCB bonus is not implemented for DiffRepCrossQ"),
+    "ortho_coef": (0.0, "the orthonormality regulariser is not implemented for DiffRepCrossQ"),
+    "critic_loss_coef": (0.5, "the critic loss is CrossQ's 0.5·Σ_k MSE"),
+    "temperature_loss": ("log_alpha", "the temperature loss is CrossQ's −log α·(log π + H̄)"),
+}
+
+
+def _refuse(unsupported: dict[str, Any]) -> None:
+    """Raise for the keyword arguments DiffRepCrossQ does not take, naming each and saying why."""
+    for name, value in unsupported.items():
+        if name not in _REFUSED:
+            raise TypeError(f"DiffRepCrossQ.__init__() got an unexpected keyword argument {name!r}")
+        accepted, reason = _REFUSED[name]
+        if accepted is None or value != accepted:
+            allowed = "" if accepted is None else f" (only {name}={accepted!r} is accepted)"
+            raise ValueError(f"DiffRepCrossQ does not support {name}={value!r}{allowed}: {reason}")
+
+
+class DiffRepCrossQ(RepresentationLearning, CrossQ):
+    """
+    Diffusion Spectral Representation (Diff-SR) with CrossQ.
+
+    CrossQ's critic design on Diff-SR features: each Q head is CrossQ's batch-renormalised MLP on the random Fourier
+    features of a representation ψ(s, a), ``Q_k(s,a) = MLP_k^BRN(RFF_k(ψ(s,a)))``, and ψ is learned by denoising score
+    matching of the next state with the factorised score ``ψ(s,a)ᵀ ζ(s̃′, β)``, as in ``DiffRepSAC``. There are no
+    target networks (neither for the heads nor for ψ): the current pairs ``(s, a)`` and the next pairs
+    ``(s′, a′ ~ π(·|s′))`` go through ψ and the heads in one forward pass, so that the BatchRenorm layers normalise
+    with the statistics of both; the next-state Q values are detached.
+    Per gradient step (:meth:`train`): ``feature_updates`` representation updates, each on a fresh minibatch
+    (paper Algorithm 1, line 2); then, on the last of those minibatches, CrossQ's critic update; every
+    ``policy_delay``-th step CrossQ's temperature and actor updates.
+
+    Papers: Shribak et al., "Diffusion Spectral Representation for Reinforcement Learning", NeurIPS 2024,
+    https://arxiv.org/abs/2406.16121; Bhatt et al., "CrossQ: Batch Normalization in Deep Reinforcement Learning for
+    Greater Sample Efficiency and Simplicity", ICLR 2024, https://openreview.net/forum?id=PczQtTsTIX.
+    Reference code: sb3-contrib's ``CrossQ`` (this class subclasses it) and https://github.com/haotiansun14/rl-rep.
+
+    :param policy: The policy model to use: ``"MlpPolicy"`` (vector or discrete observations) or a
+        ``DiffRepCrossQPolicy`` subclass
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: Learning rate of actor, critic and temperature (float or schedule); CrossQ's 1e-3
+    :param buffer_size: Size of the replay buffer
+    :param learning_starts: How many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update (representation and actor-critic)
+    :param gamma: The discount factor
+    :param train_freq: Update the model every ``train_freq`` steps (int or ``(n, "step" | "episode")``)
+    :param gradient_steps: How many gradient steps to do after each rollout (-1: as many as env steps collected)
+    :param action_noise: The action noise type (None by default)
+    :param replay_buffer_class: Replay buffer class to use (None: selected automatically)
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
+    :param optimize_memory_usage: Enable a memory-efficient variant of the replay buffer
+    :param n_steps: Must be 1 (see ``DiffRepSAC``)
+    :param ent_coef: Entropy regularization coefficient (``"auto"``, ``"auto_<init>"`` or a float)
+    :param target_entropy: Target entropy when learning ``ent_coef`` (``"auto"``: ``-dim(A)``)
+    :param policy_delay: Update the actor and the temperature every ``policy_delay`` gradient steps, counted over the
+        run (CrossQ's count); the representation and the critic update at every step. CrossQ's default 3
+    :param use_sde: Whether to use generalized State Dependent Exploration (gSDE)
+    :param sde_sample_freq: Sample a new noise matrix every n steps when using gSDE (-1: once per rollout)
+    :param use_sde_at_warmup: Whether to use gSDE instead of uniform sampling during the warm up phase
+    :param feature_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
+        (int >= 0; 0 freezes ψ). Default 1, as ``DiffRepSAC``
+    :param representation_interval: Run the ``feature_updates`` representation updates only every this many gradient
+        steps, counted over the run. Default 1
+    :param representation_lr: Learning rate of ψ, the score head and the reward head (float or schedule). Default 3e-4
+    :param representation_pretrain_steps: Score-matching updates of ψ (and of the score and reward heads) on the
+        warm-up transitions, each on a fresh minibatch, before the first critic update (at the model's first gradient
+        step only: a loaded or resumed model does not pre-train again). Default 0
+    :param noise_schedule: ``"beta_cdf"``, ``"vp"``, ``"linear"`` or ``"cosine"``. Default ``"beta_cdf"``
+    :param n_noise_levels: Number of noise levels of the schedule. Default 1000
+    :param noise_scale: Scale σ of the perturbation noise. Default 0.449
+    :param score_target: ``"score"`` or ``"epsilon"``. Default ``"score"``
+    :param reward_coef: Weight of the reward-prediction loss on ψ (0 disables the head). Default 0.1
+    :param critic_trains_psi: Whether the critic loss also trains ψ (through the joint forward pass; ψ's optimizer,
+        the representation's, then takes a second step per gradient step). Default False: ψ is trained by score
+        matching only
+    :param exploration_epsilon: Probability of replacing the policy's action by a uniformly random one after
+        ``learning_starts``. Default 0
+    :param check_finite: Raise a ``ValueError`` naming the quantity and the step when what the replay buffer would
+        store or a loss is NaN or infinite (see ``DiffRepSAC``)
+    :param stats_window_size: Window size for the rollout logging
+    :param tensorboard_log: The log location for tensorboard (if None, no logging)
+    :param policy_kwargs: Additional arguments to be passed to the policy on creation (see ``DiffRepCrossQPolicy``:
+        ``psi_batch_norm``, the network widths, the BatchRenorm settings)
+    :param verbose: Verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    :param unsupported: DiffRepSAC's arguments that have no meaning here (``tau``, ``target_update_interval``,
+        ``psi_target_mode`` other than ``"online"``, ``psi_tau``, ``variant``, the UCB bonus, ...): a ``ValueError``
+        that names the argument and says why
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: DiffRepCrossQPolicy
+    critic: DiffRepCrossQCritic  # type: ignore[assignment]
+    representation: DiffRepRepresentation
+
+    def __init__(
+        self,
+        policy: str | type[DiffRepCrossQPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto",
+        target_entropy: str | float = "auto",
+        policy_delay: int = 3,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        feature_updates: int | None = None,
+        representation_interval: int | None = None,
+        representation_lr: float | Schedule | None = None,
+        representation_pretrain_steps: int | None = None,
+        noise_schedule: str | None = None,
+        n_noise_levels: int | None = None,
+        noise_scale: float | None = None,
+        score_target: str | None = None,
+        reward_coef: float | None = None,
+        critic_trains_psi: bool | None = None,
+        exploration_epsilon: float | None = None,
+        check_finite: bool = True,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+        **unsupported: Any,
+    ):
+        arguments = locals()
+        _refuse(unsupported)
+        user_policy_kwargs = dict(policy_kwargs or {})
+        if user_policy_kwargs.get("psi_target_mode", "online") != "online":
+            _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]})
+        explicit = {name: arguments[name] for name in SETTING_NAMES}
+        settings, policy_kwargs = DiffRepSettings.resolve(None, {**explicit, **FIXED_SETTINGS}, user_policy_kwargs)
+        del policy_kwargs["psi_target_mode"]  # always "online": the policy has no target networks to route
+        if isinstance(policy, str) and policy not in self.policy_aliases:
+            raise ValueError(
+                f"DiffRepCrossQ supports policy='MlpPolicy' only (as CrossQ; vector and discrete observations), got "
+                f"policy={policy!r}; for images or Dict observations use DiffRepSAC"
+            )
+        if env is not None:
+            # Make the env here (as SB3 would) to give a clear error for unsupported spaces.
+            env = maybe_make_env(env, verbose)
+            check_action_space(env.action_space, "DiffRepCrossQ")
+            check_observation_space(env.observation_space)
+        if isinstance(policy_delay, bool) or not isinstance(policy_delay, int | np.integer) or policy_delay < 1:
+            raise ValueError(f"policy_delay must be an int >= 1 (1: the actor updates at every step), got {policy_delay!r}")
+        crossq_arguments = {name: arguments[name] for name in _CROSSQ_ARGUMENTS}
+        super().__init__(policy, env, **crossq_arguments, policy_kwargs=policy_kwargs, _init_setup_model=False)
+        self.__dict__.update({name: getattr(settings, name) for name in SETTING_NAMES})
+        self.check_finite = check_bool("check_finite", check_finite)
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self._detect_frame_stack()
+        super()._setup_model()
+        self._setup_representation_learning()
+
+    def _create_aliases(self) -> None:
+        super()._create_aliases()
+        self.representation = self.policy.representation
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """
+        ``gradient_steps`` gradient steps: representation (paper Algorithm 1, line 2), critic, and every
+        ``policy_delay``-th step temperature and actor (CrossQ's order). Before the model's first step, the optional
+        pre-training of ψ (``representation_pretrain_steps``).
+
+        :param gradient_steps: Number of gradient steps
+        :param batch_size: Minibatch size of every update
+        """
+        # Train mode for every module; the BatchRenorm layers are then switched per forward pass, as in CrossQ.
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+        representation_lr = self._update_representation_learning_rate()
+
+        logs: dict[str, list[float]] = defaultdict(list)
+        self._pretrain_representation(batch_size, logs)
+        for step in range(self._n_updates, self._n_updates + gradient_steps):
+            replay_data = self._representation_step(batch_size, logs, step)
+            if self.use_sde:
+                self.actor.reset_noise()
+            # α of this step (before its temperature update, as in CrossQ), detached from log α.
+            ent_coef = self.ent_coef_tensor if self.log_ent_coef is None else th.exp(self.log_ent_coef.detach())
+            logs["ent_coef"].append(ent_coef.item())
+            self._critic_step(replay_data, ent_coef, logs, step)
+            if (step + 1) % self.policy_delay == 0:  # CrossQ's count: its _n_updates after the increment
+                self._actor_step(replay_data.observations, ent_coef, logs, step)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/representation_lr", representation_lr)
+        for key, values in logs.items():
+            self.logger.record(f"train/{key}", float(np.mean(values)))
+
+    def _critic_step(
+        self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor, logs: dict[str, list[float]], step: int
+    ) -> None:
+        """
+        CrossQ's critic update on ψ: ``(s, a)`` and ``(s′, a′ ~ π(·|s′))`` through ψ and the heads in one forward pass
+        with the BatchRenorm layers in training mode (their statistics are those of both halves), regressed on the
+        soft Bellman target ``r + γ(1 − d)(min_k Q_k(ψ(s′,a′)) − α log π(a′|s′))`` with the next-state half detached.
+        ψ runs without gradient unless ``critic_trains_psi``.
+
+        :param replay_data: The minibatch
+        :param ent_coef: α
+        :param logs: Where to append the loss
+        :param step: Gradient step (over the run), for error messages
+        """
+        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        batch_size = replay_data.actions.shape[0]
+        with th.no_grad():
+            self.actor.set_bn_training_mode(False)
+            next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, step)
+        all_observations = th.cat([replay_data.observations, replay_data.next_observations])
+        all_actions = th.cat([replay_data.actions, next_actions])
+        with th.set_grad_enabled(self.critic_trains_psi):
+            all_psi = self.critic.psi(all_observations, all_actions)
+        self.critic.set_bn_training_mode(True)
+        all_q_values = th.cat(self.critic.q_values(all_psi), dim=1)
+        self.critic.set_bn_training_mode(False)
+        current_q_values, next_q_values = th.split(all_q_values, batch_size, dim=0)
+        with th.no_grad():
+            next_q_values, _ = th.min(next_q_values.detach(), dim=1, keepdim=True)
+            next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
+            target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+        critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values.T[..., None])
+        assert isinstance(critic_loss, th.Tensor)
+        logs["critic_loss"].append(self._check_loss("critic_loss", critic_loss.item(), step))
+        self.critic.optimizer.zero_grad()
+        if self.critic_trains_psi:
+            self.representation.optimizer.zero_grad()  # grads set to None: only ψ receives one from this loss
+        critic_loss.backward()
+        self.critic.optimizer.step()
+        if self.critic_trains_psi:
+            self.representation.optimizer.step()
+
+    def _actor_step(self, observations: PyTorchObs, ent_coef: th.Tensor, logs: dict[str, list[float]], step: int) -> None:
+        """
+        CrossQ's temperature and actor updates: ``a_π ~ π(·|s)`` with the actor's BatchRenorm layers in training mode,
+        ``J(α) = −E[log α · (log π + H̄)]``, then ``J(π) = E[α log π − min_k Q_k(ψ(s, a_π))]`` with the critic's
+        BatchRenorm layers in eval mode; ψ and the heads are frozen for this backward pass (only the actor is stepped).
+
+        :param observations: s of the minibatch
+        :param ent_coef: α of this step
+        :param logs: Where to append the losses
+        :param step: Gradient step (over the run), for error messages
+        """
+        self.actor.set_bn_training_mode(True)
+        actions_pi, log_prob = self._actor_action_log_prob(observations, step)
+        log_prob = log_prob.reshape(-1, 1)
+        self.actor.set_bn_training_mode(False)
+        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+            assert isinstance(self.target_entropy, float)
+            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+            logs["ent_coef_loss"].append(self._check_loss("ent_coef_loss", ent_coef_loss.item(), step))
+            self.ent_coef_optimizer.zero_grad()
+            ent_coef_loss.backward()
+            self.ent_coef_optimizer.step()
+        self.critic.set_bn_training_mode(False)
+        with frozen([self.critic, self.critic.psi]):
+            q_values_pi = th.cat(self.critic(observations, actions_pi), dim=1)
+        min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
+        actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
+        logs["actor_loss"].append(self._check_loss("actor_loss", actor_loss.item(), step))
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+
+    def sample_next_observations(
+        self,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        n_samples: int = 16,
+        sampler: str = "langevin",
+        steps: int | None = None,
+        init: str | None = None,
+        seed: int | None = None,
+        **sampler_kwargs: Any,
+    ) -> np.ndarray | dict[str, np.ndarray]:
+        """
+        Sample next observations ``s′ ~ P(·|s, a)`` from the learned score ``ψ(s,a)ᵀ ζ(s̃′, β)``, in the env's units:
+        see ``DiffRepSAC.sample_next_observations`` for the parameters.
+
+        :return: The samples, shape ``(batch, n_samples, *observation_shape)``
+        """
+        return sampling.sample_next_observations(
+            self, observations, actions, n_samples, sampler, steps, init, seed, **sampler_kwargs  # type: ignore[arg-type]
+        )
+
+    def learn(
+        self: SelfDiffRepCrossQ,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "DiffRepCrossQ",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDiffRepCrossQ:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "representation", "diffusion_schedule"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, saved_pytorch_variables = super()._get_torch_save_params()
+        state_dicts.append("representation.optimizer")
+        return state_dicts, saved_pytorch_variables
+
+
+#: The Diff-SR settings DiffRepCrossQ takes (DiffRepSAC's, less those it fixes: :data:`FIXED_SETTINGS`).
+SETTING_NAMES = tuple(field.name for field in dataclasses.fields(DiffRepSettings) if field.name not in FIXED_SETTINGS)
+#: Arguments that DiffRepCrossQ passes on to CrossQ unchanged.
+_CROSSQ_ARGUMENTS = tuple(
+    name
+    for name in inspect.signature(CrossQ.__init__).parameters
+    if name not in ("self", "policy", "env", "policy_kwargs", "_init_setup_model")
+)
