@@ -325,3 +325,23 @@ def test_benchmark_entry_and_standard_label():
     prepared = prepare_run(label, "Hopper-v5", 0, 20_000)
     model = DiffRepCrossQ("MlpPolicy", prepared.env, **prepared.kwargs)
     assert [m.out_features for m in model.critic.q_networks[0].modules() if isinstance(m, th.nn.Linear)][1:] == [1024, 1024, 1]
+
+
+class _NanRewardWrapper(gym.Wrapper):
+    def step(self, action):
+        obs, _, terminated, truncated, info = self.env.step(action)
+        return obs, float("nan"), terminated, truncated, info
+
+
+def test_non_finite_reward_is_refused_before_it_is_stored():
+    model = DiffRepCrossQ("MlpPolicy", _NanRewardWrapper(gym.make("Pendulum-v1")), **tiny())
+    with pytest.raises(ValueError, match=r"Non-finite reward from the environment at env step 1"):
+        model.learn(10)
+    assert model.replay_buffer.size() == 0
+
+
+def test_load_with_an_env_id(tmp_path):
+    model = DiffRepCrossQ("MlpPolicy", "Pendulum-v1", **tiny())
+    model.save(tmp_path / "model.zip")
+    loaded = DiffRepCrossQ.load(tmp_path / "model.zip", env="Pendulum-v1")
+    assert loaded.get_env() is not None and type(loaded.policy) is DiffRepCrossQPolicy

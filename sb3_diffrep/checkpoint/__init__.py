@@ -1,5 +1,5 @@
 """
-Exact-resume checkpoints for SB3 algorithms (DiffRepSAC and SB3's or sb3-contrib's own).
+Exact-resume checkpoints for SB3 algorithms (DiffRepSAC, DiffRepCrossQ and SB3's or sb3-contrib's own).
 
 ``model.save`` + ``save_replay_buffer`` (SB3's answer to preemption) lose the random-number states and the
 environment's position, so a resumed run is not the run that would have happened. A checkpoint here holds:

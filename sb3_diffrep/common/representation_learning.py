@@ -10,17 +10,20 @@ attributes its docstring lists.
 
 from __future__ import annotations
 
+import io
 import math
+import pathlib
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.type_aliases import PyTorchObs, ReplayBufferSamples
+from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, ReplayBufferSamples
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from stable_baselines3.common.vec_env import VecFrameStack, unwrap_vec_wrapper
 from torch.nn import functional as F
@@ -28,7 +31,9 @@ from torch.nn import functional as F
 from sb3_diffrep.common.losses import denoising_score_matching_loss
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 
-__all__ = ["RepresentationLearning", "check_pretrain_steps", "frozen"]
+__all__ = ["FiniteCheckingBuffer", "RepresentationLearning", "check_pretrain_steps", "frozen"]
+
+SelfRepresentationLearning = TypeVar("SelfRepresentationLearning", bound="RepresentationLearning")
 
 
 @contextmanager
@@ -289,3 +294,38 @@ class RepresentationLearning:
                 f"Non-finite actor output (the Gaussian's mean or std) at gradient step {step} (env step "
                 f"{self.num_timesteps}); the actor's parameters have diverged"
             ) from error
+
+    @classmethod
+    def load(  # type: ignore[misc]
+        cls: type[SelfRepresentationLearning],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | str | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfRepresentationLearning:
+        """
+        SB3's ``load``, also accepting an env id for ``env`` (made as the constructor makes it).
+
+        :param path: Path (or file object) of the saved model
+        :param env: The environment to attach: a Gym env, a VecEnv, an env id or None
+        :param device: Device to load the networks on
+        :param custom_objects: Objects to replace on load (see SB3)
+        :param print_system_info: Print the system info of the saving and the loading machine
+        :param force_reset: Reset the env before the next ``learn``
+        :param kwargs: Attributes to override on load
+        :return: The model
+        """
+        if isinstance(env, str):
+            env = maybe_make_env(env, verbose=0)
+        return super().load(  # type: ignore[misc]
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )

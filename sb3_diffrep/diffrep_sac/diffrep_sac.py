@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import io
-import pathlib
 import warnings
 from collections import defaultdict
 from typing import Any, ClassVar, TypeVar, cast
@@ -516,41 +514,6 @@ class DiffRepSAC(RepresentationLearning, SAC):
             tb_log_name=tb_log_name,
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
-        )
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfDiffRepSAC],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | str | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs: Any,
-    ) -> SelfDiffRepSAC:
-        """
-        SB3's ``load``, also accepting an env id for ``env`` (made as the constructor makes it).
-
-        :param path: Path (or file object) of the saved model
-        :param env: The environment to attach: a Gym env, a VecEnv, an env id or None
-        :param device: Device to load the networks on
-        :param custom_objects: Objects to replace on load (see SB3)
-        :param print_system_info: Print the system info of the saving and the loading machine
-        :param force_reset: Reset the env before the next ``learn``
-        :param kwargs: Attributes to override on load
-        :return: The model
-        """
-        if isinstance(env, str):
-            env = maybe_make_env(env, verbose=0)
-        return super().load(
-            path,
-            env=env,
-            device=device,
-            custom_objects=custom_objects,
-            print_system_info=print_system_info,
-            force_reset=force_reset,
-            **kwargs,
         )
 
     def _excluded_save_params(self) -> list[str]:
