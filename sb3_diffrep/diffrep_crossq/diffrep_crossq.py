@@ -193,7 +193,9 @@ class DiffRepCrossQ(RepresentationLearning, CrossQ):
             _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]})
         explicit = {name: arguments[name] for name in SETTING_NAMES}
         settings, policy_kwargs = DiffRepSettings.resolve(None, {**explicit, **FIXED_SETTINGS}, user_policy_kwargs)
-        del policy_kwargs["psi_target_mode"]  # always "online": the policy has no target networks to route
+        # The algorithm reads these two (ψ is always online; the critic step routes the critic loss's gradient to ψ).
+        del policy_kwargs["psi_target_mode"], policy_kwargs["critic_trains_psi"]
+        check_bool("critic_trains_psi", settings.critic_trains_psi)  # DiffRepSAC's policy checks it; this one has none
         if isinstance(policy, str) and policy not in self.policy_aliases:
             raise ValueError(
                 f"DiffRepCrossQ supports policy='MlpPolicy' only (as CrossQ; vector and discrete observations), got "

@@ -167,7 +167,6 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
     :param reward_head: Whether to build the reward-prediction head on ψ (set by ``DiffRepCrossQ`` from
         ``reward_coef``)
     :param reward_net_arch: Hidden widths of the reward head after its RFF layer (DiffRepSAC's default critic width)
-    :param critic_trains_psi: Whether the critic loss also trains ψ (set by ``DiffRepCrossQ``)
     :param stacked_frames: Vector observations stacked ``L`` times along the last axis: only the newest frame of the
         next observation is diffused
     :param representation_lr: Initial learning rate of the representation optimizer (set by ``DiffRepCrossQ``)
@@ -216,7 +215,6 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
         noise_embedding_dim: int = 32,
         reward_head: bool = False,
         reward_net_arch: list[int] | None = None,
-        critic_trains_psi: bool = False,
         stacked_frames: int = 1,
         representation_lr: float | Schedule = 3e-4,
         psi_input_embedding: int | None = None,
@@ -236,7 +234,6 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
                 "(trained by score matching) and the actor its own"
             )
         self.psi_batch_norm = check_bool("policy_kwargs['psi_batch_norm']", psi_batch_norm)
-        self.critic_trains_psi = check_bool("critic_trains_psi", critic_trains_psi)
         if net_arch is None:
             net_arch = {"pi": [256, 256], "qf": [1024, 1024]}  # CrossQ's default (its policy sets it the same way)
         actor_arch, critic_arch = get_actor_critic_arch(net_arch)
@@ -313,7 +310,6 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
             representation_optimizer_kwargs=self.representation_optimizer_kwargs,
             critic_net_arch=self.critic_net_arch,
             reward_net_arch=self.reward_net_arch,
-            critic_trains_psi=self.critic_trains_psi,
         )
         return data
 
