@@ -196,12 +196,17 @@ def test_wheel_ships_the_yaml(tmp_path):
     )
     (wheel,) = tmp_path.glob("sb3_diffrep-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
-    assert "sb3_diffrep/zoo_hyperparams/diffrep_sac.yml" in names
+    assert {"sb3_diffrep/zoo_hyperparams/diffrep_sac.yml", "sb3_diffrep/zoo_hyperparams/diffrep_crossq.yml"} <= set(names)
+    assert "sb3_diffrep/diffrep_crossq/diffrep_crossq.py" in names
     target = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(target)
-    code = "import sys; sys.path.insert(0, sys.argv[1]); import sb3_diffrep.zoo as z; print(z.shipped_config_path())"
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); import sb3_diffrep.zoo as z; "
+        "print(z.shipped_config_path()); print(z.shipped_config_path('diffrep_crossq'))"
+    )
     out = subprocess.run([sys.executable, "-c", code, str(target)], check=True, capture_output=True, text=True, cwd=tmp_path)
-    assert out.stdout.strip() == str(target / "sb3_diffrep" / "zoo_hyperparams" / "diffrep_sac.yml")
+    folder = target / "sb3_diffrep" / "zoo_hyperparams"
+    assert out.stdout.split() == [str(folder / "diffrep_sac.yml"), str(folder / "diffrep_crossq.yml")]
 
 
 @pytest.mark.parametrize("eval_env_kwargs, eval_dim", [(None, 27), ({"include_cfrc_ext_in_observation": True}, 105)])
