@@ -98,7 +98,7 @@ def test_save_load_gives_identical_actions_and_q_values(tmp_path):
     for key, value in flatten(model.representation.optimizer.state_dict()).items():
         other = flatten(loaded.representation.optimizer.state_dict())[key]
         assert th.equal(value, other) if isinstance(value, th.Tensor) else value == other, key
-    assert loaded.policy.psi_batch_norm and type(loaded.critic.psi_norm) is BatchRenorm1d
+    assert loaded.policy.psi_batch_norm and type(loaded.critic.psi_renorm) is BatchRenorm1d
     loaded.learn(50, reset_num_timesteps=False)
 
 

@@ -92,7 +92,7 @@ class DiffRepCrossQCritic(DiffRepCritic):
         # No RFFHead of DiffRepCritic's (n_critics=0): the batch-renormalised heads are built here.
         super().__init__(observation_space, action_space, psi, n_critics=0, rff_dim=rff_dim, net_arch=net_arch)
         norm_layer = partial(BatchRenorm1d, momentum=batch_norm_momentum, eps=batch_norm_eps, warmup_steps=renorm_warmup_steps)
-        self.psi_norm: nn.Module = norm_layer(psi.psi_dim) if psi_batch_norm else nn.Identity()
+        self.psi_renorm: nn.Module = norm_layer(psi.psi_dim) if psi_batch_norm else nn.Identity()
         self.q_networks = nn.ModuleList(
             [
                 PreNormRFFHead(psi.psi_dim, rff_dim, net_arch, norm_layer, kind=rff_kind, activation_fn=activation_fn)
@@ -105,7 +105,7 @@ class DiffRepCrossQCritic(DiffRepCritic):
         :param psi_features: ψ(s, a), shape ``(B, d)``
         :return: ``n_critics`` tensors of shape ``(B, 1)``
         """
-        normalized = self.psi_norm(psi_features)
+        normalized = self.psi_renorm(psi_features)
         return tuple(q_net(normalized) for q_net in self.q_networks)
 
     def set_bn_training_mode(self, mode: bool) -> None:
