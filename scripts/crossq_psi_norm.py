@@ -6,6 +6,16 @@ Where DiffRepCrossQ batch-renormalises: inside the Q heads only (``psi_batch_nor
 return; sb3-contrib's CrossQ with the same entry is the reference. One torch thread.
 
     OMP_NUM_THREADS=1 python scripts/crossq_psi_norm.py --steps 5000 --seeds 2
+
+Measured (December 2026, 2-core CPU shared with two benchmark runs; mean of 10 deterministic episodes at 5 000 steps):
+
+    crossq                   mean   -144.0  per seed [-133.2, -154.7]
+    brn-heads                mean   -146.4  per seed [-136.3, -156.5]
+    brn-psi                  mean   -150.0  per seed [-133.2, -166.8]
+    brn-heads+pretrain1000   mean   -147.2  per seed [-135.9, -158.5]
+
+All four solve the task; the differences are within the seed spread, so the default (``psi_batch_norm=False``, no
+pre-training) is the simpler configuration. A harder task is needed to tell them apart.
 """
 
 from __future__ import annotations

@@ -1,4 +1,23 @@
-"""DiffRepCrossQ: CrossQ on Diffusion Spectral Representations (Diff-SR)."""
+"""
+DiffRepCrossQ: CrossQ on Diffusion Spectral Representations (Diff-SR).
+
+Design decisions (issue #15):
+
+* Batch renormalisation sits where CrossQ puts it, before every linear layer of each Q head, here after the RFF
+  layer: ``RFF(ψ) → (BatchRenorm1d → Linear → ReLU) × 2 → BatchRenorm1d → Linear(1)``. ψ, the score head and the
+  reward head have none: score matching sees ψ as in DiffRepSAC.
+* ψ's output is not normalised by default (``policy_kwargs["psi_batch_norm"]=False``). A ``BatchRenorm1d`` on ψ before
+  the RFF layers is an option; on Pendulum-v1 (5 000 steps, 2 seeds, the shipped entry) the two are equal within the
+  seed spread (−146.4 without, −150.0 with; CrossQ −144.0; ``scripts/crossq_psi_norm.py``), so the default is the
+  simpler one, which keeps the scale of ψ that the RFF frequencies see the one score matching gives.
+* No target networks, and no Polyak copy of ψ: ψ is trained by score matching only (the critic loss does not reach it
+  unless ``critic_trains_psi``), at its own slower rate, so it needs no target to stabilise the Bellman target; and a
+  ψ̄ for the next pairs would feed the jointly normalised batch with features of two different networks, the
+  mismatch that CrossQ's joint forward pass removes. (Not measured: ``psi_target_mode`` is refused.)
+* ``representation_pretrain_steps`` (the cheapest lever): score-matching updates on the warm-up transitions before
+  the first critic update. Off by default: 1 000 pre-training updates changed nothing measurable on Pendulum-v1
+  (−147.2 against −146.4).
+"""
 
 from __future__ import annotations
 
