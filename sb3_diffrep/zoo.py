@@ -265,6 +265,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     command, args = argv[0], argv[1:]
     register()
     if command == "train":
+        algo = _algo_of(args)
+        if algo not in HYPERPARAMS_SAMPLER and any(arg in ("-optimize", "--optimize-hyperparameters") for arg in args):
+            raise SystemExit(f"-optimize: no hyperparameter sampler for --algo {algo} (rl_zoo3 has none for CrossQ either)")
         _run_function(rl_zoo3.train.train, "train", with_default_config(args))
     elif command == "enjoy":
         _run_function(rl_zoo3.enjoy.enjoy, "enjoy", args)

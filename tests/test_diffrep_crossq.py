@@ -345,3 +345,9 @@ def test_load_with_an_env_id(tmp_path):
     model.save(tmp_path / "model.zip")
     loaded = DiffRepCrossQ.load(tmp_path / "model.zip", env="Pendulum-v1")
     assert loaded.get_env() is not None and type(loaded.policy) is DiffRepCrossQPolicy
+
+
+def test_zoo_optimize_is_refused_without_a_sampler(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit, match="no hyperparameter sampler for --algo diffrep_crossq"):
+        zoo_main(["train", "--algo", "diffrep_crossq", "--env", "Pendulum-v1", "-optimize"])
