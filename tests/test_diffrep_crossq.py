@@ -351,3 +351,13 @@ def test_zoo_optimize_is_refused_without_a_sampler(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit, match="no hyperparameter sampler for --algo diffrep_crossq"):
         zoo_main(["train", "--algo", "diffrep_crossq", "--env", "Pendulum-v1", "-optimize"])
+
+
+def test_predict_and_rollouts_leave_the_batch_renorm_statistics_alone():
+    model = _warm()
+    model.train(gradient_steps=3, batch_size=32)
+    before = _snapshot(model)
+    model.predict(np.stack([model.observation_space.sample() for _ in range(8)]), deterministic=True)
+    model.gradient_steps = 0  # collect with the policy, no training
+    model.learn(20, reset_num_timesteps=False)
+    assert not _moved(before, model)
