@@ -33,17 +33,17 @@ def throughput(
     :param compare: More DiffRepSAC configurations, label → arguments, timed in the same rounds
     :return: A markdown table per env
     """
-    configs = {name: ALGORITHMS[name] for name in algos}
-    kwargs_of = {name: diffrep_kwargs if name == "diffrep_sac" else {} for name in algos}
+    # label → (class, constructor arguments)
+    configs = {name: (ALGORITHMS[name], diffrep_kwargs if name == "diffrep_sac" else {}) for name in algos}
     for label, kwargs in (compare or {}).items():
         if label in configs:
             raise ValueError(f"--compare label {label!r} is already an algorithm of the run: choose another")
-        configs[label], kwargs_of[label] = ALGORITHMS["diffrep_sac"], kwargs
+        configs[label] = (ALGORITHMS["diffrep_sac"], kwargs)
     lines = [f"torch {th.__version__}, {th.get_num_threads()} threads"]
     for env_id in envs:
         models = {}
-        for name, algorithm in configs.items():
-            models[name] = algorithm("MlpPolicy", env_id, learning_starts=100, seed=0, **kwargs_of[name])
+        for name, (algorithm, kwargs) in configs.items():
+            models[name] = algorithm("MlpPolicy", env_id, learning_starts=100, seed=0, **kwargs)
             models[name].learn(warmup)
         elapsed = dict.fromkeys(models, 0.0)
         per_round = max(steps // rounds, 1)
