@@ -22,13 +22,48 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["build_parser", "main"]
+__all__ = ["ALGORITHMS", "build_parser", "main", "model_class"]
+
+#: ``--algo`` choices → the class that loads the model (imported on use: ``--help`` stays fast).
+ALGORITHMS = {"diffrep_sac": "DiffRepSAC", "diffrep_crossq": "DiffRepCrossQ"}
+
+
+def model_class(path: Path, algo: str = "auto") -> type:
+    """
+    :param path: A saved model (.zip)
+    :param algo: A key of :data:`ALGORITHMS`, or ``"auto"``: the algorithm whose policy class the file's policy is
+    :return: The algorithm class that loads ``path``
+    :raises ValueError: If ``path`` is not a saved DiffRepSAC or DiffRepCrossQ (with ``"auto"``)
+    """
+    import sb3_diffrep
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    if algo != "auto":
+        return getattr(sb3_diffrep, ALGORITHMS[algo])
+    if not path.is_file():
+        raise ValueError(f"--model {path}: no such file")
+    data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+    policy_class = (data or {}).get("policy_class")
+    for name in ALGORITHMS.values():
+        cls = getattr(sb3_diffrep, name)
+        if isinstance(policy_class, type) and issubclass(policy_class, cls.policy_aliases["MlpPolicy"]):
+            return cls
+    raise ValueError(
+        f"--model {path} is not a saved DiffRepSAC or DiffRepCrossQ (its policy class is {policy_class!r}); "
+        "pass --algo to choose the loader"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
     """:return: The command's argument parser"""
     parser = argparse.ArgumentParser(prog="python -m sb3_diffrep.diagnose", description=__doc__.strip().splitlines()[0])
-    parser.add_argument("--model", type=Path, help="Saved DiffRepSAC (.zip)")
+    parser.add_argument("--model", type=Path, help="Saved DiffRepSAC or DiffRepCrossQ (.zip)")
+    parser.add_argument(
+        "--algo",
+        choices=("auto", *ALGORITHMS),
+        default="auto",
+        help="Algorithm of --model (auto: read from the file's policy class)",
+    )
     parser.add_argument("--env", help="Env id of the held-out rollouts (the model's env)")
     parser.add_argument("--out", type=Path, required=True, help="Output folder")
     parser.add_argument("--replay-buffer", type=Path, default=None, help="The model's saved replay buffer (.pkl)")
@@ -74,14 +109,13 @@ def _fill_buffer(model: Any, env: gym.Env, n: int, seed: int) -> None:
 
 def _load(args: argparse.Namespace) -> tuple[Any, str]:
     """:return: The model (replay buffer loaded or filled) and a sentence saying where its training transitions are from"""
-    from sb3_diffrep import DiffRepSAC
     from sb3_diffrep.diagnostics.model_quality import check_model_and_env
 
     if args.model is None or args.env is None:
         raise ValueError("--model and --env are required (or pass --frozenlake)")
     if args.buffer_transitions <= 0 and args.replay_buffer is None:
         raise ValueError(f"--buffer-transitions must be > 0 without --replay-buffer, got {args.buffer_transitions}")
-    model = DiffRepSAC.load(args.model, device=args.device)
+    model = model_class(args.model, args.algo).load(args.model, device=args.device)
     env = gym.make(args.env)
     check_model_and_env(model, env)
     if args.replay_buffer is not None:

@@ -168,3 +168,41 @@ def test_model_quality_calibrated_on_linear_gaussian_env():
     for level in (0.5, 0.9):
         assert abs(np.mean(quality.coverage["linear"][level]) - level) < 0.07
         assert abs(np.mean(quality.coverage["model"][level]) - level) < 0.1
+
+
+def test_command_reads_a_diffrep_crossq_model(tmp_path):
+    """DiffRepCrossQ through the command (its class read from the file), BRN running statistics left as they were."""
+    from sb3_diffrep import DiffRepCrossQ
+    from sb3_diffrep.diagnose import model_class
+    from tests.test_diffrep_crossq import tiny
+
+    th.set_num_threads(1)
+    model = DiffRepCrossQ("MlpPolicy", "Pendulum-v1", **tiny()).learn(200)
+    model.save(tmp_path / "crossq.zip")
+    assert model_class(tmp_path / "crossq.zip") is DiffRepCrossQ
+    sizes = [
+        "--transitions", "10", "--n-samples", "4", "--rollout-steps", "3", "--n-rollouts", "2", "--levels", "10",
+        "--q-states", "6", "--q-rollouts", "1", "--q-horizon", "5", "--no-progress", "--buffer-transitions", "50",
+    ]  # fmt: skip
+    argv = ["--model", str(tmp_path / "crossq.zip"), "--env", "Pendulum-v1", "--out", str(tmp_path / "out"), *sizes]
+    assert main(argv) == 0
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "| trained |" in summary and "no replay buffer given" in summary
+    # The probe's features leave the batch renormalisation untouched and the policy in its training mode.
+    statistics = {name: value.clone() for name, value in model.policy.critic.named_buffers()}  # ra_mean, ra_var, steps
+    assert any(name.endswith("ra_mean") for name in statistics)
+    model.policy.set_training_mode(True)
+    from sb3_diffrep.diagnostics.probe import critic_features
+
+    phi = critic_features(model.policy, np.zeros((5, 3), dtype=np.float32), np.zeros((5, 1), dtype=np.float32))
+    assert phi.shape == (5, model.policy.critic.q_networks[0].features_dim)
+    assert model.policy.critic.training
+    for name, value in model.policy.critic.named_buffers():
+        assert th.equal(value, statistics[name]), name
+    # A file of another algorithm: refused by name unless --algo says how to load it.
+    SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, buffer_size=100).save(tmp_path / "sac.zip")
+    with pytest.raises(ValueError, match="not a saved DiffRepSAC or DiffRepCrossQ"):
+        model_class(tmp_path / "sac.zip")
+    with pytest.raises(ValueError, match="no such file"):
+        model_class(tmp_path / "missing.zip")
+    assert model_class(tmp_path / "sac.zip", "diffrep_crossq") is DiffRepCrossQ

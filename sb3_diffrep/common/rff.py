@@ -141,5 +141,15 @@ class PreNormRFFHead(nn.Module):
         self.output = nn.Sequential(norm_layer(last_dim), nn.Linear(last_dim, 1))
         self.features_dim = last_dim
 
+    def features(self, psi: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param psi: ψ(s, a), shape ``(B, d)``
+        :return: ``(φ, x)`` as :meth:`RFFHead.features`: the last hidden layer's output ``φ = act(x)`` (Q is affine
+            in φ in evaluation mode, where the normalisation layers use their running statistics) and its
+            pre-activation ``x``, both of shape ``(B, features_dim)``
+        """
+        pre_activation = self.hidden[:-1](self.rff(psi))
+        return self.hidden[-1](pre_activation), pre_activation
+
     def forward(self, psi: th.Tensor) -> th.Tensor:
         return self.output(self.hidden(self.rff(psi)))

@@ -24,6 +24,8 @@ an episode that terminates contributes zero reward afterwards.
 
 **Which φ.** The post-ELU features ``φ = ELU(W_0 · RFF_0(ψ(s, a)))`` of critic head 0 (the features Q_0 is linear
 in, ``RFFHead.features``), on the ψ the critic reads; ``features="all_heads"`` concatenates the ``n_critics`` heads.
+For a :class:`~sb3_diffrep.DiffRepCrossQ`, the output of the last hidden ReLU of head 0 (``PreNormRFFHead.features``;
+Q is affine in it with the batch renormalisation in evaluation mode, which is how the features are computed).
 
 **Baselines**, of the same dimension: φ of an untrained policy of the same shape (the model's ``policy_class`` and
 ``policy_kwargs``, torch seed ``seed + 1``), and random Fourier features of the raw, standardised ``[s; a]``
@@ -221,7 +223,7 @@ def critic_features(policy: Any, observations: np.ndarray, actions: np.ndarray, 
     The critic's spectral features ``φ = ELU(W_k · RFF_k(ψ(s, a)))`` (post-activation, ``RFFHead.features``), on the
     ψ the critic reads.
 
-    :param policy: A ``DiffRepSACPolicy``
+    :param policy: A ``DiffRepSACPolicy`` or ``DiffRepCrossQPolicy`` (left in the training mode it was in)
     :param observations: Observations, shape ``(n, ...)``
     :param actions: Env actions, shape ``(n, dim(A))`` (scaled to ``[-1, 1]`` here, as stored in the replay buffer)
     :param features: ``"head0"`` (φ of Q head 0) or ``"all_heads"`` (the heads' φ concatenated)
@@ -233,13 +235,19 @@ def critic_features(policy: Any, observations: np.ndarray, actions: np.ndarray, 
     heads = getattr(critic, "q_networks", None)
     if critic is None or heads is None or not all(hasattr(head, "features") for head in heads):
         name = type(policy).__name__
-        raise ValueError(f"The probe needs a DiffRepSAC model (a critic with RFF heads); its policy is {name}")
+        raise ValueError(f"The probe needs a DiffRepSAC or DiffRepCrossQ model (a critic with RFF heads); got {name}")
     obs_tensor, _ = policy.obs_to_tensor(observations)
     action_tensor = th.as_tensor(policy.scale_action(np.asarray(actions)), dtype=th.float32, device=policy.device)
-    with th.no_grad():
-        psi = critic.psi(obs_tensor, action_tensor)
-        chosen = heads if features == "all_heads" else heads[:1]
-        return th.cat([head.features(psi)[0] for head in chosen], dim=1).cpu().numpy().astype(np.float64)
+    training = policy.training
+    # Evaluation mode: batch-normalised heads (DiffRepCrossQ) use, and do not update, their running statistics.
+    policy.set_training_mode(False)
+    try:
+        with th.no_grad():
+            psi = critic.psi(obs_tensor, action_tensor)
+            chosen = heads if features == "all_heads" else heads[:1]
+            return th.cat([head.features(psi)[0] for head in chosen], dim=1).cpu().numpy().astype(np.float64)
+    finally:
+        policy.set_training_mode(training)
 
 
 def _untrained_policy(model: Any, seed: int) -> Any:
@@ -252,7 +260,8 @@ def _untrained_policy(model: Any, seed: int) -> Any:
 
 def _check_model_and_env(model: Any, env: gym.Env) -> None:
     if not hasattr(model, "policy") or not hasattr(getattr(model.policy, "critic", None), "q_networks"):
-        raise ValueError(f"The probe needs a DiffRepSAC model (a critic with RFF heads), got {type(model).__name__}")
+        name = type(model).__name__
+        raise ValueError(f"The probe needs a DiffRepSAC or DiffRepCrossQ model (a critic with RFF heads), got {name}")
     if not isinstance(model.observation_space, spaces.Box) or len(model.observation_space.shape) != 1:
         raise ValueError(f"The probe needs a vector Box observation space, the model has {model.observation_space}")
     if env.observation_space != model.observation_space or env.action_space != model.action_space:
@@ -338,9 +347,9 @@ def q_expressiveness_probe(
     progress_bar: bool = True,
 ) -> ProbeResult:
     """
-    Run the Q-expressiveness probe (see the module docstring) on a trained ``DiffRepSAC``.
+    Run the Q-expressiveness probe (see the module docstring) on a trained ``DiffRepSAC`` or ``DiffRepCrossQ``.
 
-    :param model: A trained ``DiffRepSAC`` (vector Box observations, bounded Box actions)
+    :param model: A trained ``DiffRepSAC`` or ``DiffRepCrossQ`` (vector Box observations, bounded Box actions)
     :param env: Env id, or a callable building a fresh env; ``None``: the id of the model's env. An id is built with
         ``max_episode_steps = warmup_steps + horizon + 1`` so that no rollout is cut by the time limit
     :param n_states: Number of start pairs ``(s, a)``
