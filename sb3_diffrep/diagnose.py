@@ -35,8 +35,9 @@ def model_class(path: Path, algo: str = "auto") -> type:
     :return: The algorithm class that loads ``path``
     :raises ValueError: If ``path`` is not a saved DiffRepSAC or DiffRepCrossQ (with ``"auto"``)
     """
-    import sb3_diffrep
     from stable_baselines3.common.save_util import load_from_zip_file
+
+    import sb3_diffrep
 
     if algo != "auto":
         return getattr(sb3_diffrep, ALGORITHMS[algo])

@@ -3,10 +3,12 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
 
 from sb3_diffrep import DiffRepSAC
+from sb3_diffrep.diagnostics.probe import critic_features
 from sb3_diffrep.diagnostics import (
     RandomFeatureMap,
     monte_carlo_q,
@@ -143,3 +145,23 @@ def test_probe_errors(pendulum_model):
     sac = SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8]), buffer_size=10)
     with pytest.raises(ValueError, match="critic with RFF heads"):
         q_expressiveness_probe(sac, n_states=4, horizon=2, progress_bar=False)
+
+
+@pytest.mark.parametrize("psi_batch_norm", [False, True])
+def test_crossq_features_are_what_q_reads(psi_batch_norm):
+    """DiffRepCrossQ: Q of head 0 is its output layer applied to the probe's φ (ψ's normalisation included)."""
+    from sb3_diffrep import DiffRepCrossQ
+    from tests.test_diffrep_crossq import tiny
+
+    th.set_num_threads(1)
+    model = DiffRepCrossQ("MlpPolicy", "Pendulum-v1", **tiny(policy_kwargs=dict(psi_batch_norm=psi_batch_norm))).learn(200)
+    observations = np.random.default_rng(0).normal(size=(6, 3)).astype(np.float32)
+    actions = np.random.default_rng(1).uniform(-2, 2, size=(6, 1)).astype(np.float32)
+    phi = critic_features(model.policy, observations, actions)
+    critic = model.policy.critic
+    critic.set_training_mode(False)
+    with th.no_grad():
+        obs_tensor, _ = model.policy.obs_to_tensor(observations)
+        q_values = critic(obs_tensor, th.as_tensor(model.policy.scale_action(actions)))[0]
+        from_phi = critic.q_networks[0].output(th.as_tensor(phi, dtype=th.float32))
+    np.testing.assert_allclose(from_phi.numpy(), q_values.numpy(), rtol=1e-5, atol=1e-5)

@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNorm
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
-from sb3_diffrep.diffrep_sac.sampling import model_score_fn
+from sb3_diffrep.common.model_sampling import model_score_fn
 from sb3_diffrep.common.sampling import (
     ancestral_sample,
     annealed_langevin_sample,

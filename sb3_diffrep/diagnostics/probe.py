@@ -233,7 +233,7 @@ def critic_features(policy: Any, observations: np.ndarray, actions: np.ndarray, 
         raise ValueError(f"Unknown features {features!r}: expected one of {list(FEATURE_CHOICES)}")
     critic = getattr(policy, "critic", None)
     heads = getattr(critic, "q_networks", None)
-    if critic is None or heads is None or not all(hasattr(head, "features") for head in heads):
+    if critic is None or heads is None or not hasattr(critic, "head_input") or not all(hasattr(h, "features") for h in heads):
         name = type(policy).__name__
         raise ValueError(f"The probe needs a DiffRepSAC or DiffRepCrossQ model (a critic with RFF heads); got {name}")
     obs_tensor, _ = policy.obs_to_tensor(observations)
@@ -243,7 +243,7 @@ def critic_features(policy: Any, observations: np.ndarray, actions: np.ndarray, 
     policy.set_training_mode(False)
     try:
         with th.no_grad():
-            psi = critic.psi(obs_tensor, action_tensor)
+            psi = critic.head_input(critic.psi(obs_tensor, action_tensor))
             chosen = heads if features == "all_heads" else heads[:1]
             return th.cat([head.features(psi)[0] for head in chosen], dim=1).cpu().numpy().astype(np.float64)
     finally:

@@ -36,11 +36,11 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
 from torch.nn import functional as F
 
+from sb3_diffrep.common.policies import DiffRepRepresentation
 from sb3_diffrep.common.representation_learning import RepresentationLearning, frozen
+from sb3_diffrep.common.validation import check_action_space, check_bool
 from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQCritic, DiffRepCrossQPolicy, MlpPolicy, check_observation_space
-from sb3_diffrep.diffrep_sac import sampling
-from sb3_diffrep.diffrep_sac.policies import DiffRepRepresentation, check_action_space
-from sb3_diffrep.diffrep_sac.settings import DiffRepSettings, check_bool
+from sb3_diffrep.diffrep_sac.settings import DiffRepSettings
 
 SelfDiffRepCrossQ = TypeVar("SelfDiffRepCrossQ", bound="DiffRepCrossQ")
 
@@ -352,27 +352,6 @@ class DiffRepCrossQ(RepresentationLearning, CrossQ):
         self.actor.optimizer.zero_grad()
         actor_loss.backward()
         self.actor.optimizer.step()
-
-    def sample_next_observations(
-        self,
-        observations: np.ndarray,
-        actions: np.ndarray,
-        n_samples: int = 16,
-        sampler: str = "langevin",
-        steps: int | None = None,
-        init: str | None = None,
-        seed: int | None = None,
-        **sampler_kwargs: Any,
-    ) -> np.ndarray | dict[str, np.ndarray]:
-        """
-        Sample next observations ``s′ ~ P(·|s, a)`` from the learned score ``ψ(s,a)ᵀ ζ(s̃′, β)``, in the env's units:
-        see ``DiffRepSAC.sample_next_observations`` for the parameters.
-
-        :return: The samples, shape ``(batch, n_samples, *observation_shape)``
-        """
-        return sampling.sample_next_observations(
-            self, observations, actions, n_samples, sampler, steps, init, seed, **sampler_kwargs  # type: ignore[arg-type]
-        )
 
     def learn(
         self: SelfDiffRepCrossQ,

@@ -16,18 +16,15 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_diffrep.common.diffusion_targets import DiffusionTarget
-from sb3_diffrep.common.rff import PreNormRFFHead
-from sb3_diffrep.diffrep_sac.policies import (
-    DiffRepCritic,
+from sb3_diffrep.common.policies import (
+    REPRESENTATION_OPTIONS,
     DiffRepRepresentation,
+    PsiCritic,
     PsiNetwork,
     RepresentationPolicyMixin,
-    check_arch,
-    check_positive_int,
-    REPRESENTATION_OPTIONS,
-    check_action_space,
 )
-from sb3_diffrep.diffrep_sac.settings import check_bool
+from sb3_diffrep.common.rff import PreNormRFFHead
+from sb3_diffrep.common.validation import check_action_space, check_arch, check_bool, check_positive_int
 
 __all__ = ["DiffRepCrossQCritic", "DiffRepCrossQPolicy", "MlpPolicy", "check_observation_space"]
 
@@ -50,14 +47,14 @@ def check_observation_space(observation_space: spaces.Space) -> spaces.Space:
     return observation_space
 
 
-class DiffRepCrossQCritic(DiffRepCritic):
+class DiffRepCrossQCritic(PsiCritic):
     """
     ``n_critics`` batch-renormalised RFF heads on one shared ψ: ``Q_k(s,a) = head_k(norm(ψ(s,a)))`` with
     ``head_k = RFF → (BatchRenorm1d → Linear → ReLU) × len(net_arch) → BatchRenorm1d → Linear(1)`` (CrossQ's critic
     MLP with the RFF layer in front, :class:`~sb3_diffrep.common.rff.PreNormRFFHead`) and ``norm`` a
     ``BatchRenorm1d`` on ψ's output (``psi_batch_norm``) or the identity.
 
-    ψ is not a submodule (as in :class:`~sb3_diffrep.diffrep_sac.policies.DiffRepCritic`): ``critic.parameters()``,
+    ψ is not a submodule (:class:`~sb3_diffrep.common.policies.PsiCritic`): ``critic.parameters()``,
     the critic optimizer and ``set_bn_training_mode`` cover the heads (and the ψ normalisation) only.
 
     :param observation_space: Observation space
@@ -89,24 +86,22 @@ class DiffRepCrossQCritic(DiffRepCritic):
         batch_norm_eps: float = 0.001,
         renorm_warmup_steps: int = 100_000,
     ) -> None:
-        # No RFFHead of DiffRepCritic's (n_critics=0): the batch-renormalised heads are built here.
-        super().__init__(observation_space, action_space, psi, n_critics=0, rff_dim=rff_dim, net_arch=net_arch)
+        super().__init__(observation_space, action_space, psi)
         norm_layer = partial(BatchRenorm1d, momentum=batch_norm_momentum, eps=batch_norm_eps, warmup_steps=renorm_warmup_steps)
         self.psi_renorm: nn.Module = norm_layer(psi.psi_dim) if psi_batch_norm else nn.Identity()
-        self.q_networks = nn.ModuleList(
+        self.q_networks.extend(
             [
                 PreNormRFFHead(psi.psi_dim, rff_dim, net_arch, norm_layer, kind=rff_kind, activation_fn=activation_fn)
                 for _ in range(n_critics)
             ]
         )
 
-    def q_values(self, psi_features: th.Tensor) -> tuple[th.Tensor, ...]:
+    def head_input(self, psi_features: th.Tensor) -> th.Tensor:
         """
         :param psi_features: ψ(s, a), shape ``(B, d)``
-        :return: ``n_critics`` tensors of shape ``(B, 1)``
+        :return: ψ batch-renormalised (``psi_batch_norm``) or ψ itself
         """
-        normalized = self.psi_renorm(psi_features)
-        return tuple(q_net(normalized) for q_net in self.q_networks)
+        return self.psi_renorm(psi_features)
 
     def set_bn_training_mode(self, mode: bool) -> None:
         """

@@ -11,7 +11,6 @@ exactly one check, with a message that names it.
 from __future__ import annotations
 
 import dataclasses
-import math
 import warnings
 from typing import Any
 
@@ -20,6 +19,7 @@ from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_diffrep.common.losses import SCORE_TARGETS
 from sb3_diffrep.common.representation_learning import check_pretrain_steps
+from sb3_diffrep.common.validation import check_choice, check_coefficient, check_fraction, check_positive
 from sb3_diffrep.diffrep_sac.variants import LIBRARY_DEFAULTS, VARIANTS
 
 PSI_TARGET_MODES = ("online", "ema_next", "ema")
@@ -27,41 +27,6 @@ TEMPERATURE_LOSSES = ("log_alpha", "alpha")
 
 #: ``DiffRepSAC`` arguments that the policy needs too: they are passed on through ``policy_kwargs``.
 POLICY_SETTINGS = ("psi_target_mode", "critic_trains_psi", "representation_lr")
-
-
-def check_coefficient(name: str, value: Any) -> float:
-    """:return: ``value`` as a float, if it is finite and ``>= 0``; raise a ``ValueError`` naming ``name`` otherwise"""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a finite float >= 0 (0 disables it), got {value!r}")
-    return float(value)
-
-
-def check_positive(name: str, value: Any, accepted: str = "a finite float > 0") -> float:
-    """:return: ``value`` as a float, if it is finite and ``> 0``; raise a ``ValueError`` naming ``name`` otherwise"""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (value > 0 and math.isfinite(value)):
-        raise ValueError(f"{name} must be {accepted}, got {value!r}")
-    return float(value)
-
-
-def check_fraction(name: str, value: Any) -> float:
-    """:return: ``value`` as a float, if it is in ``[0, 1]``; raise a ``ValueError`` naming ``name`` otherwise"""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-        raise ValueError(f"{name} must be a float in [0, 1], got {value!r}")
-    return float(value)
-
-
-def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
-    """:return: ``value``, if it is one of ``choices``; raise a ``ValueError`` naming ``name`` otherwise"""
-    if value not in choices:
-        raise ValueError(f"Unknown {name} {value!r}: expected one of {list(choices)}")
-    return value
-
-
-def check_bool(name: str, value: Any) -> bool:
-    """:return: ``value``, if it is a bool; raise a ``ValueError`` naming ``name`` otherwise"""
-    if not isinstance(value, bool | np.bool_):
-        raise ValueError(f"{name} must be a bool, got {value!r}")
-    return bool(value)
 
 
 @dataclasses.dataclass(frozen=True)

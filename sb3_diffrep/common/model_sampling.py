@@ -1,5 +1,6 @@
 """
-Sampling the learned one-step model of a :class:`~sb3_diffrep.DiffRepSAC`: ``s′ ~ P(·|s, a)`` from the score
+Sampling the learned one-step model of a Diff-SR model (:class:`~sb3_diffrep.DiffRepSAC`,
+:class:`~sb3_diffrep.DiffRepCrossQ`): ``s′ ~ P(·|s, a)`` from the score
 ``∇ log P_β(s̃′|s,a) ≈ score_from_prediction(ψ(s,a)ᵀ ζ(s̃′, β))`` with the samplers of
 :mod:`sb3_diffrep.common.sampling`. Training never samples (paper Sec. 3); this is for inspection.
 
@@ -24,13 +25,13 @@ from sb3_diffrep.common.losses import score_from_prediction
 from sb3_diffrep.common.sampling import INITS, SAMPLERS, ScoreFn, sample, sampling_levels
 
 if TYPE_CHECKING:
-    from sb3_diffrep.diffrep_sac.diffrep_sac import DiffRepSAC
+    from sb3_diffrep.common.representation_learning import RepresentationLearning
 
 #: Transitions read from the replay buffer for the moments of ``init="moment-matched"``.
 MOMENT_SAMPLES = 4096
 
 
-def model_score_fn(model: DiffRepSAC, psi: th.Tensor) -> ScoreFn:
+def model_score_fn(model: RepresentationLearning, psi: th.Tensor) -> ScoreFn:
     """
     The score function of the learned perturbed kernel for fixed conditions:
     ``∇_{s̃′} log P_β(s̃′|s,a) = score_from_prediction(h)`` with ``h = ψ(s,a)ᵀ ζ(s̃′, β)`` from the model's score head
@@ -49,7 +50,7 @@ def model_score_fn(model: DiffRepSAC, psi: th.Tensor) -> ScoreFn:
     return score_fn
 
 
-def target_moments(model: DiffRepSAC) -> tuple[th.Tensor, th.Tensor]:
+def target_moments(model: RepresentationLearning) -> tuple[th.Tensor, th.Tensor]:
     """
     Mean ``m`` and covariance ``C`` of the diffusion targets (what the score model diffuses) over up to
     ``MOMENT_SAMPLES`` transitions of the replay buffer, normalised as in training; the global numpy random state
@@ -77,7 +78,7 @@ def target_moments(model: DiffRepSAC) -> tuple[th.Tensor, th.Tensor]:
 
 
 def sample_next_observations(
-    model: DiffRepSAC,
+    model: RepresentationLearning,
     observations: np.ndarray | dict[str, np.ndarray],
     actions: np.ndarray,
     n_samples: int = 16,
@@ -88,7 +89,7 @@ def sample_next_observations(
     **sampler_kwargs: Any,
 ) -> np.ndarray | dict[str, np.ndarray]:
     """
-    See :meth:`sb3_diffrep.DiffRepSAC.sample_next_observations`.
+    See :meth:`sb3_diffrep.common.representation_learning.RepresentationLearning.sample_next_observations`.
     """
     if isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer) or n_samples <= 0:
         raise ValueError(f"n_samples must be an int > 0, got {n_samples!r}")
@@ -132,7 +133,7 @@ def sample_next_observations(
 
 
 def _model_inputs(
-    model: DiffRepSAC, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray
+    model: RepresentationLearning, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray
 ) -> tuple[PyTorchObs, th.Tensor]:
     """Observations normalised as in training (``VecNormalize``) and actions scaled to ``[-1, 1]``, as tensors."""
     space = model.observation_space
@@ -180,7 +181,9 @@ def _batch_size(entries: dict[str, tuple[np.ndarray, spaces.Space]]) -> int:
     return sizes.pop()
 
 
-def _to_env_units(model: DiffRepSAC, target: DiffusionTarget, samples: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
+def _to_env_units(
+    model: RepresentationLearning, target: DiffusionTarget, samples: np.ndarray
+) -> np.ndarray | dict[str, np.ndarray]:
     """Split diffusion-target samples ``(B, n, S)`` into the observation's parts, reshaped and un-normalised."""
     vec_normalize = model._vec_normalize_env
     if isinstance(target, LatentTarget):
