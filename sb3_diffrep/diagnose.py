@@ -30,27 +30,38 @@ ALGORITHMS = {"diffrep_sac": "DiffRepSAC", "diffrep_crossq": "DiffRepCrossQ"}
 
 def model_class(path: Path, algo: str = "auto") -> type:
     """
-    :param path: A saved model (.zip)
+    :param path: A saved model (``.zip``; the suffix may be left out, as for SB3's ``load``)
     :param algo: A key of :data:`ALGORITHMS`, or ``"auto"``: the algorithm whose policy class the file's policy is
     :return: The algorithm class that loads ``path``
-    :raises ValueError: If ``path`` is not a saved DiffRepSAC or DiffRepCrossQ (with ``"auto"``)
+    :raises ValueError: With ``"auto"``: if ``path`` is missing, is no saved model, or is not a DiffRepSAC or
+        DiffRepCrossQ
     """
-    from stable_baselines3.common.save_util import load_from_zip_file
+    import zipfile
+
+    from stable_baselines3.common.save_util import json_to_data
 
     import sb3_diffrep
 
     if algo != "auto":
         return getattr(sb3_diffrep, ALGORITHMS[algo])
+    if not path.is_file() and path.with_name(path.name + ".zip").is_file():
+        path = path.with_name(path.name + ".zip")
     if not path.is_file():
         raise ValueError(f"--model {path}: no such file")
-    data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
-    policy_class = (data or {}).get("policy_class")
+    try:
+        with zipfile.ZipFile(path) as archive:  # only the "data" entry: the parameters are read once, by load()
+            data = json_to_data(archive.read("data").decode()) if "data" in archive.namelist() else {}
+    except (zipfile.BadZipFile, ImportError, ValueError) as error:
+        raise ValueError(f"--model {path}: could not read the saved model's class ({error}); pass --algo") from error
+    policy_class = data.get("policy_class")
+    if not isinstance(policy_class, type):
+        raise ValueError(f"--model {path}: could not read the saved policy class; pass --algo to choose the loader")
     for name in ALGORITHMS.values():
         cls = getattr(sb3_diffrep, name)
-        if isinstance(policy_class, type) and issubclass(policy_class, cls.policy_aliases["MlpPolicy"]):
+        if issubclass(policy_class, cls.policy_aliases["MlpPolicy"]):
             return cls
     raise ValueError(
-        f"--model {path} is not a saved DiffRepSAC or DiffRepCrossQ (its policy class is {policy_class!r}); "
+        f"--model {path} is not a saved DiffRepSAC or DiffRepCrossQ (its policy class is {policy_class.__name__}); "
         "pass --algo to choose the loader"
     )
 

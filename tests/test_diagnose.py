@@ -180,6 +180,7 @@ def test_command_reads_a_diffrep_crossq_model(tmp_path):
     model = DiffRepCrossQ("MlpPolicy", "Pendulum-v1", **tiny()).learn(200)
     model.save(tmp_path / "crossq.zip")
     assert model_class(tmp_path / "crossq.zip") is DiffRepCrossQ
+    assert model_class(tmp_path / "crossq") is DiffRepCrossQ  # the suffix may be left out, as for SB3's load
     sizes = [
         "--transitions", "10", "--n-samples", "4", "--rollout-steps", "3", "--n-rollouts", "2", "--levels", "10",
         "--q-states", "6", "--q-rollouts", "1", "--q-horizon", "5", "--no-progress", "--buffer-transitions", "50",
@@ -205,4 +206,7 @@ def test_command_reads_a_diffrep_crossq_model(tmp_path):
         model_class(tmp_path / "sac.zip")
     with pytest.raises(ValueError, match="no such file"):
         model_class(tmp_path / "missing.zip")
+    (tmp_path / "not_a_model.zip").write_text("text")
+    with pytest.raises(ValueError, match="could not read the saved model's class"):
+        model_class(tmp_path / "not_a_model.zip")
     assert model_class(tmp_path / "sac.zip", "diffrep_crossq") is DiffRepCrossQ

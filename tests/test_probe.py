@@ -157,8 +157,12 @@ def test_crossq_features_are_what_q_reads(psi_batch_norm):
     model = DiffRepCrossQ("MlpPolicy", "Pendulum-v1", **tiny(policy_kwargs=dict(psi_batch_norm=psi_batch_norm))).learn(200)
     observations = np.random.default_rng(0).normal(size=(6, 3)).astype(np.float32)
     actions = np.random.default_rng(1).uniform(-2, 2, size=(6, 1)).astype(np.float32)
-    phi = critic_features(model.policy, observations, actions)
     critic = model.policy.critic
+    model.policy.set_training_mode(True)
+    critic.set_bn_training_mode(False)  # as CrossQ leaves its critic between updates: modules in different modes
+    modes = {name: module.training for name, module in model.policy.named_modules()}
+    phi = critic_features(model.policy, observations, actions)
+    assert {name: module.training for name, module in model.policy.named_modules()} == modes
     critic.set_training_mode(False)
     with th.no_grad():
         obs_tensor, _ = model.policy.obs_to_tensor(observations)

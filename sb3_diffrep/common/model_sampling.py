@@ -22,6 +22,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_diffrep.common.diffusion_targets import DictStateTarget, DiffusionTarget, LatentTarget, StateTarget
 from sb3_diffrep.common.losses import score_from_prediction
+from sb3_diffrep.common.torch_layers import evaluation_mode
 from sb3_diffrep.common.sampling import INITS, SAMPLERS, ScoreFn, sample, sampling_levels
 
 if TYPE_CHECKING:
@@ -108,26 +109,21 @@ def sample_next_observations(
         generator.seed()
     else:
         generator.manual_seed(int(seed))
-    training = model.policy.training
-    model.policy.set_training_mode(False)
-    try:
-        with th.no_grad():
-            mean, covariance = target_moments(model) if init == "moment-matched" else (None, None)
-            psi = model.representation.psi(obs_tensor, action_tensor).repeat_interleave(int(n_samples), dim=0)
-            samples = sample(
-                sampler,
-                model_score_fn(model, psi),
-                schedule,
-                (psi.shape[0], target.output_dim),
-                levels=sampling_levels(schedule, steps),
-                init=init,
-                mean=mean,
-                covariance=covariance,
-                generator=generator,
-                **sampler_kwargs,
-            )
-    finally:
-        model.policy.set_training_mode(training)
+    with evaluation_mode(model.policy), th.no_grad():
+        mean, covariance = target_moments(model) if init == "moment-matched" else (None, None)
+        psi = model.representation.psi(obs_tensor, action_tensor).repeat_interleave(int(n_samples), dim=0)
+        samples = sample(
+            sampler,
+            model_score_fn(model, psi),
+            schedule,
+            (psi.shape[0], target.output_dim),
+            levels=sampling_levels(schedule, steps),
+            init=init,
+            mean=mean,
+            covariance=covariance,
+            generator=generator,
+            **sampler_kwargs,
+        )
     samples_np = samples.cpu().numpy().reshape(-1, int(n_samples), target.output_dim)
     return _to_env_units(model, target, samples_np)
 

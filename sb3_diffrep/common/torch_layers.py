@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import torch as th
 from torch import nn
 
@@ -34,3 +37,19 @@ def orthogonal_init(module: nn.Module) -> None:
         nn.init.orthogonal_(module.weight)
         if module.bias is not None:
             nn.init.zeros_(module.bias)
+
+
+@contextmanager
+def evaluation_mode(module: nn.Module) -> Iterator[None]:
+    """
+    Put ``module`` and all its submodules in evaluation mode (normalisation layers use, and do not update, their
+    running statistics) and restore each one's own mode afterwards: a policy may hold layers in another mode than
+    itself (CrossQ's critic sets its batch-normalisation layers apart).
+    """
+    modes = [(submodule, submodule.training) for submodule in module.modules()]
+    module.train(False)
+    try:
+        yield
+    finally:
+        for submodule, mode in modes:
+            submodule.training = mode

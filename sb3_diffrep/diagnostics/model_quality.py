@@ -3,8 +3,9 @@ Quality of the learned one-step model ``s′ ~ P(·|s, a)`` of a :class:`~sb3_di
 :class:`~sb3_diffrep.DiffRepCrossQ` (issue #12, part 2), on **held-out** transitions: fresh rollouts of the trained
 policy in a separate env instance, never the replay buffer.
 
-One step. For each held-out ``(s, a, s′)``, ``n_samples`` draws of :meth:`~sb3_diffrep.DiffRepSAC.sample_next_observations`
-give the sample mean (scored by the per-dimension R² against the true ``s′``) and the central 50 % and 90 % sample
+One step. For each held-out ``(s, a, s′)``, ``n_samples`` draws of the model's ``sample_next_observations``
+(:meth:`~sb3_diffrep.common.representation_learning.RepresentationLearning.sample_next_observations`) give the sample
+mean (scored by the per-dimension R² against the true ``s′``) and the central 50 % and 90 % sample
 intervals per dimension (scored by their coverage: the share of true ``s′`` inside; a calibrated model covers 0.5 and
 0.9). Two baselines are fitted on the **training** transitions (the replay buffer's):
 

@@ -24,8 +24,9 @@ an episode that terminates contributes zero reward afterwards.
 
 **Which φ.** The post-ELU features ``φ = ELU(W_0 · RFF_0(ψ(s, a)))`` of critic head 0 (the features Q_0 is linear
 in, ``RFFHead.features``), on the ψ the critic reads; ``features="all_heads"`` concatenates the ``n_critics`` heads.
-For a :class:`~sb3_diffrep.DiffRepCrossQ`, the output of the last hidden ReLU of head 0 (``PreNormRFFHead.features``;
-Q is affine in it with the batch renormalisation in evaluation mode, which is how the features are computed).
+For a :class:`~sb3_diffrep.DiffRepCrossQ`, the output of the last hidden ReLU of head 0 (``PreNormRFFHead.features``)
+on ψ after the critic's own normalisation of it (``critic.head_input``; ``psi_batch_norm``): Q is affine in it with
+the batch renormalisation in evaluation mode, which is how the features are computed.
 
 **Baselines**, of the same dimension: φ of an untrained policy of the same shape (the model's ``policy_class`` and
 ``policy_kwargs``, torch seed ``seed + 1``), and random Fourier features of the raw, standardised ``[s; a]``
@@ -48,6 +49,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_diffrep.checkpoint.env_state import capture_env_state, restore_env_state
+from sb3_diffrep.common.torch_layers import evaluation_mode
 from sb3_diffrep.diagnostics.regression import RandomFeatureMap, RidgeFit, ridge_probe
 
 __all__ = [
@@ -220,10 +222,11 @@ def _collect_start_pairs(
 
 def critic_features(policy: Any, observations: np.ndarray, actions: np.ndarray, features: str = "head0") -> np.ndarray:
     """
-    The critic's spectral features ``φ = ELU(W_k · RFF_k(ψ(s, a)))`` (post-activation, ``RFFHead.features``), on the
-    ψ the critic reads.
+    The critic's spectral features, on the ψ the critic reads (``critic.head_input(ψ(s, a))``): for DiffRepSAC
+    ``φ = ELU(W_k · RFF_k(ψ(s, a)))`` (post-activation, ``RFFHead.features``), for DiffRepCrossQ the last hidden ReLU
+    of a batch-renormalised head (``PreNormRFFHead.features``), computed in evaluation mode.
 
-    :param policy: A ``DiffRepSACPolicy`` or ``DiffRepCrossQPolicy`` (left in the training mode it was in)
+    :param policy: A ``DiffRepSACPolicy`` or ``DiffRepCrossQPolicy`` (every module left in the mode it was in)
     :param observations: Observations, shape ``(n, ...)``
     :param actions: Env actions, shape ``(n, dim(A))`` (scaled to ``[-1, 1]`` here, as stored in the replay buffer)
     :param features: ``"head0"`` (φ of Q head 0) or ``"all_heads"`` (the heads' φ concatenated)
@@ -238,16 +241,11 @@ def critic_features(policy: Any, observations: np.ndarray, actions: np.ndarray, 
         raise ValueError(f"The probe needs a DiffRepSAC or DiffRepCrossQ model (a critic with RFF heads); got {name}")
     obs_tensor, _ = policy.obs_to_tensor(observations)
     action_tensor = th.as_tensor(policy.scale_action(np.asarray(actions)), dtype=th.float32, device=policy.device)
-    training = policy.training
     # Evaluation mode: batch-normalised heads (DiffRepCrossQ) use, and do not update, their running statistics.
-    policy.set_training_mode(False)
-    try:
-        with th.no_grad():
-            psi = critic.head_input(critic.psi(obs_tensor, action_tensor))
-            chosen = heads if features == "all_heads" else heads[:1]
-            return th.cat([head.features(psi)[0] for head in chosen], dim=1).cpu().numpy().astype(np.float64)
-    finally:
-        policy.set_training_mode(training)
+    with evaluation_mode(policy), th.no_grad():
+        psi = critic.head_input(critic.psi(obs_tensor, action_tensor))
+        chosen = heads if features == "all_heads" else heads[:1]
+        return th.cat([head.features(psi)[0] for head in chosen], dim=1).cpu().numpy().astype(np.float64)
 
 
 def _untrained_policy(model: Any, seed: int) -> Any:

@@ -353,7 +353,8 @@ class DiffRepSAC(RepresentationLearning, SAC):
             next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, step)
         psi, next_psi = self._critic_psi(replay_data, next_actions)
         heads = [cast(RFFHead, q_net) for q_net in self.critic.q_networks]
-        head_outputs = [q_net.features(psi) for q_net in heads]
+        head_input = self.critic.head_input(psi)
+        head_outputs = [q_net.features(head_input) for q_net in heads]
         current_q_values = [q_net.output(phi) for q_net, (phi, _) in zip(heads, head_outputs, strict=True)]
         rewards = replay_data.rewards
         if self.ucb_bonus is not None:
