@@ -108,11 +108,17 @@ def test_summary_area_steps_to_sac_final_and_wall_clock_curves(tmp_path):
     write_run(tmp_path, "Pendulum-v1", "slow", 0, zip(steps, [0.0, 5.0, 10.0], [3, 6, 9], strict=True))
     summary = summarize(tmp_path, ["Pendulum-v1"], ["sac", "fast", "slow"], window=1000)
     table = [line.split("|") for line in summary.splitlines() if line.startswith("| ")]
-    rows = {cells[1].strip(): [cell.strip() for cell in cells[2:-1]] for cells in table}
+    rows = {cells[1].strip(): [cell.strip() for cell in cells[2:-1]] for cells in table if len(cells) == 12}
     # columns: seeds, env steps, final, IQM, AUC, steps to SAC's final, last-window mean, env steps/s, × SAC
     assert rows["sac"][1] == "3000" and rows["sac"][5] == "3000"
     assert rows["fast"][5] == "2000"  # IQM over seeds at 2000: 31 >= 30
     assert rows["slow"][5] == "not reached" and rows["slow"][4] == "5.0 ± 0.0"
     assert "- **fast**: `x.Fast`, batch_size=256; commits: abc123" in summary
+    # At equal wall-clock: sac ends at 3 s, fast at 6 s, slow at 9 s; fast at 3 s is halfway to its 2nd evaluation.
+    assert "| algorithm | 3 s (sac) | 6 s (fast) | 9 s (slow) |" in summary
+    wall = {cells[1].strip(): [cell.strip() for cell in cells[2:-1]] for cells in table if len(cells) == 6}
+    assert wall["sac"] == ["30.0 (3000)", "–", "–"]
+    assert wall["fast"] == [f"{np.mean([20.5, 22.5, 25.0]):.1f} (1500)", f"{np.mean([40.0, 50.0, 35.0]):.1f} (3000)", "–"]
+    assert wall["slow"] == ["0.0 (1000)", "5.0 (2000)", "10.0 (3000)"]
     for name in ("curves_Pendulum-v1.png", "curves_Pendulum-v1_wallclock.png"):
         assert (tmp_path / name).stat().st_size > 0

@@ -12,6 +12,11 @@ Per env, one row per label (its finished seeds):
 * **last-window mean**: the paper's statistic (per seed, the mean of the evaluations in the last ``window`` env steps);
 * **env steps/s** (training time only) and its ratio to ``sac``.
 
+A second table, **at equal wall-clock**, gives every label's return (mean over seeds, each seed's evaluation curve
+interpolated linearly in wall-clock time) and the env steps it had reached at the time each label finished (the mean
+over its seeds of the wall-clock time of its last evaluation); "–" past a label's own end. It compares algorithms only
+when every run had a core to itself.
+
 Plots: ``curves_<env>.png`` against env steps, ``curves_<env>_wallclock.png`` against wall-clock time (mean over seeds
 of the time of each evaluation). Wall-clock curves compare algorithms only when every run had a core to itself
 (e.g. ``--jobs 2`` on 2 cores and nothing else running). A settings section lists each label's effective settings
@@ -100,6 +105,33 @@ def _row(label: str, runs: list[np.ndarray], window: int, sac_final: float | Non
     )
 
 
+def _at_time(runs: list[np.ndarray], field: str, time: float) -> float:
+    """:return: The mean over seeds of ``field`` interpolated linearly in wall-clock time at ``time``"""
+    return float(np.mean([np.interp(time, run["wall_time_s"], run[field]) for run in runs]))
+
+
+def _wallclock_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
+    """Return and env steps of every label at the wall-clock time each label finished (see the module docstring)."""
+    if len(runs_by_label) < 2:
+        return []
+    ends = {label: float(np.mean([run["wall_time_s"][-1] for run in runs])) for label, runs in runs_by_label.items()}
+    order = sorted(ends, key=ends.__getitem__)
+    lines = ["", f"Return (env steps reached) at equal wall-clock, when each label finished ({_WALL_CLOCK_NOTE}):", ""]
+    lines += ["| algorithm | " + " | ".join(f"{ends[label]:.0f} s ({label})" for label in order) + " |"]
+    lines += ["|---|" + "---|" * len(order)]
+    for label, runs in runs_by_label.items():
+        cells = [
+            (
+                f"{_at_time(runs, 'eval_return_mean', ends[end]):.1f} ({_at_time(runs, 'step', ends[end]):.0f})"
+                if ends[end] <= ends[label]
+                else "–"
+            )
+            for end in order
+        ]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _settings_section(out: Path, env_id: str, labels: list[str]) -> list[str]:
     """Each label's effective settings and the commits of its runs (from ``seed<k>.json``)."""
     lines = []
@@ -125,6 +157,7 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
         sac_final = float(interquartile_mean(np.array([run["eval_return_mean"][-1] for run in runs_by_label["sac"]])))
     lines = [f"## {env_id}", "", *_TABLE_HEADER]
     lines += [_row(label, runs, window, sac_final, speeds) for label, runs in runs_by_label.items()]
+    lines += _wallclock_table(runs_by_label)
     lines += _success_table(runs_by_label)
     lines += _settings_section(out, env_id, list(runs_by_label))
     for suffix, field, xlabel in (("", "step", "env steps"), ("_wallclock", "wall_time_s", "wall-clock time (s)")):
