@@ -325,6 +325,12 @@ def test_benchmark_entry_and_standard_label():
     prepared = prepare_run(label, "Hopper-v5", 0, 20_000)
     model = DiffRepCrossQ("MlpPolicy", prepared.env, **prepared.kwargs)
     assert [m.out_features for m in model.critic.q_networks[0].modules() if isinstance(m, th.nn.Linear)][1:] == [1024, 1024, 1]
+    # #15's variants: the same critic, ψ pre-trained; and the one at CrossQ's arithmetic (32 RFF features, interval 3).
+    for name, rff_dim, interval in (("diffrep_crossq_pretrain5k", None, 1), ("diffrep_crossq_pretrain5k_rff32_int3", 32, 3)):
+        assert profile.budget(name, "Ant-v5") == 20_000
+        kwargs = prepare_run(profile.labels[name], "Hopper-v5", 0, 20_000).kwargs
+        assert kwargs["representation_pretrain_steps"] == 5000 and kwargs.get("representation_interval", 1) == interval
+        assert "net_arch" not in kwargs["policy_kwargs"] and kwargs["policy_kwargs"].get("rff_dim") == rff_dim
 
 
 class _NanRewardWrapper(gym.Wrapper):

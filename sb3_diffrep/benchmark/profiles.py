@@ -125,7 +125,23 @@ STANDARD_LABELS: dict[str, Label] = {
         description="DiffRepCrossQ, the shipped entry without its net_arch: CrossQ's default critic (1024 wide), as the "
         "crossq label",
     ),
+    "diffrep_crossq_pretrain5k": Label(
+        "diffrep_crossq",
+        drop_policy_kwargs=("net_arch",),
+        overrides=dict(representation_pretrain_steps=5000),
+        description="as diffrep_crossq, ψ pre-trained by 5000 score-matching updates on the warm-up transitions (#15)",
+    ),
+    "diffrep_crossq_pretrain5k_rff32_int3": Label(
+        "diffrep_crossq",
+        drop_policy_kwargs=("net_arch",),
+        overrides=dict(representation_pretrain_steps=5000, representation_interval=3, policy_kwargs=dict(rff_dim=32)),
+        description="as diffrep_crossq_pretrain5k with 32 RFF features and ψ updated every 3rd gradient step: CrossQ's "
+        "arithmetic per step (docs/perf-notes.md)",
+    ),
 }
+
+#: The labels that run 20K steps (CrossQ's cost on a CPU) in the standard profile.
+_STANDARD_20K = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
 
 PROFILES: dict[str, Profile] = {
     # Sized for a 2-core CPU (about an hour for diffrep_sac and sac; tqc/crossq add to it).
@@ -155,9 +171,8 @@ PROFILES: dict[str, Profile] = {
         window=10_000,
         labels=STANDARD_LABELS,
         budgets={
-            "crossq": dict.fromkeys(STANDARD_ENVS, 20_000),
+            **{label: dict.fromkeys(STANDARD_ENVS, 20_000) for label in _STANDARD_20K},
             "crossq_zoo": {"HalfCheetah-v5": 20_000},
-            "diffrep_crossq": dict.fromkeys(STANDARD_ENVS, 20_000),
         },
     ),
 }
