@@ -107,7 +107,11 @@ def test_normalized_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path,
     with pytest.raises(Interrupted):
         run_one(label, **run, **resumed)
     monkeypatch.undo()
+    # The unfinished run's JSON lost between sittings (it is not committed): the checkpoint still names the session.
+    (tmp_path / "resumed" / "seed0.json").unlink()
     run_one(label, **run, **resumed)
+    sessions = json.loads((tmp_path / "resumed" / "seed0.json").read_text())["sessions"]
+    assert [session["from_step"] for session in sessions] == [0, 200]
     rows = [
         np.genfromtxt(tmp_path / name / "seed0.csv", delimiter=",", names=True)[EVAL_COLUMNS] for name in ("ref", "resumed")
     ]

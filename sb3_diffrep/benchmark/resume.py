@@ -6,7 +6,8 @@ A run checkpoint at env step ``t`` is two files in the run's checkpoint folder:
 * ``step_<t>.ckpt``: the project's exact-resume checkpoint (:func:`sb3_diffrep.checkpoint.save_checkpoint`: model,
   replay buffer, random-number states, training env state);
 * ``step_<t>.run.pkl``: what the benchmark adds: the evaluation env's state
-  (:func:`sb3_diffrep.checkpoint.capture_env_state`) and the recorder's state (CSV rows so far, time counters).
+  (:func:`sb3_diffrep.checkpoint.capture_env_state`), the recorder's state (CSV rows so far, time counters) and the
+  sessions of the run's ``seed<k>.json`` so far (its provenance, restored if the JSON is gone).
 
 The ``.run.pkl`` is written first and both writes are atomic, so a checkpoint is complete once its ``.ckpt`` exists;
 on resume the newest complete, intact pair is used (a pair cut short by the interruption is ignored) and the two
@@ -46,7 +47,13 @@ def _steps(folder: Path) -> list[int]:
     )
 
 
-def save_run_checkpoint(folder: Path, model: OffPolicyAlgorithm, recorder: EvalRecorder, keep_last: int = 2) -> Path:
+def save_run_checkpoint(
+    folder: Path,
+    model: OffPolicyAlgorithm,
+    recorder: EvalRecorder,
+    keep_last: int = 2,
+    sessions: list[dict[str, Any]] | None = None,
+) -> Path:
     """
     Checkpoint a run (see the module docstring) and delete all but the ``keep_last`` newest checkpoints.
 
@@ -54,6 +61,7 @@ def save_run_checkpoint(folder: Path, model: OffPolicyAlgorithm, recorder: EvalR
     :param model: The model
     :param recorder: The run's recorder (its evaluation env and state are saved with the model)
     :param keep_last: Checkpoints kept
+    :param sessions: The sessions of the run's ``seed<k>.json`` (:class:`~sb3_diffrep.benchmark.runinfo.RunInfo`)
     :return: The ``.ckpt`` written
     """
     folder.mkdir(parents=True, exist_ok=True)
@@ -61,7 +69,7 @@ def save_run_checkpoint(folder: Path, model: OffPolicyAlgorithm, recorder: EvalR
     eval_env_state = capture_env_state(recorder.eval_env)
     if not eval_env_state["captured"] or eval_env_state["skipped"]:
         warnings.warn(f"Evaluation env state not fully captured ({eval_env_state['skipped']}): resumed evaluations may differ")
-    extras = {"recorder": recorder.state_dict(), "eval_env": eval_env_state}
+    extras = {"recorder": recorder.state_dict(), "eval_env": eval_env_state, "sessions": list(sessions or [])}
     data = cloudpickle.dumps(extras)
     write_atomically(folder / f"step_{step}.run.pkl", lambda handle: handle.write(data))
     path = save_checkpoint(model, folder / f"step_{step}.ckpt")
@@ -112,11 +120,15 @@ class RunCheckpointCallback(BaseCallback):
     :param folder: The run's checkpoint folder
     :param save_freq: Env steps between checkpoints
     :param recorder: The run's recorder
+    :param sessions: The run's sessions (the list itself: sessions added later are saved too)
     """
 
-    def __init__(self, folder: Path, save_freq: int, recorder: EvalRecorder) -> None:
+    def __init__(
+        self, folder: Path, save_freq: int, recorder: EvalRecorder, sessions: list[dict[str, Any]] | None = None
+    ) -> None:
         super().__init__()
         self.folder, self.save_freq, self.recorder = folder, save_freq, recorder
+        self.sessions = sessions if sessions is not None else []
         self._next_save = save_freq
 
     def _on_training_start(self) -> None:
@@ -127,7 +139,7 @@ class RunCheckpointCallback(BaseCallback):
             return
         with self.recorder.paused():
             assert isinstance(self.model, OffPolicyAlgorithm)
-            save_run_checkpoint(self.folder, self.model, self.recorder)
+            save_run_checkpoint(self.folder, self.model, self.recorder, sessions=self.sessions)
         self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
 
     def _on_step(self) -> bool:

@@ -58,12 +58,20 @@ class RunInfo:
 
     :param path: The JSON file
     :param info: The run's description (label, algorithm class, env, seed, steps, evaluation, settings)
+    :param sessions: The sessions so far as the run's checkpoint saved them (``sessions``), used when the JSON is gone
+        (results folders are not all kept between sittings: an unfinished run's JSON is not committed, its checkpoint
+        is kept); the JSON's own list wins when it exists (it also holds sessions that ended before a checkpoint)
     """
 
-    def __init__(self, path: Path, info: dict[str, Any]) -> None:
+    def __init__(self, path: Path, info: dict[str, Any], sessions: list[dict[str, Any]] | None = None) -> None:
         self.path = path
-        previous = json.loads(path.read_text()) if path.exists() else {}
+        previous = json.loads(path.read_text()) if path.exists() else {"sessions": list(sessions or [])}
         self.data: dict[str, Any] = {**info, "sessions": previous.get("sessions", []), "finished": False}
+
+    @property
+    def sessions(self) -> list[dict[str, Any]]:
+        """The sessions recorded so far (saved with each run checkpoint)."""
+        return self.data["sessions"]
 
     def start(self, step: int) -> None:
         """Record a session starting at env step ``step`` (0, or the checkpoint it resumes from)."""

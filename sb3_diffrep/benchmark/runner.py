@@ -141,11 +141,11 @@ def run_one(
         recorder = EvalRecorder(
             prepared.eval_env, eval_freq, eval_episodes, csv_path, steps, state=saved.extras["recorder"] if saved else None
         )
-        info = RunInfo(csv_path.with_suffix(".json"), description)
+        info = RunInfo(csv_path.with_suffix(".json"), description, sessions=saved.extras.get("sessions") if saved else None)
         info.start(model.num_timesteps)
         callbacks = [recorder, *prepared.entry.callbacks]
         if checkpoint_dir is not None and checkpoint_freq > 0:
-            callbacks.append(RunCheckpointCallback(checkpoint_dir, checkpoint_freq, recorder))
+            callbacks.append(RunCheckpointCallback(checkpoint_dir, checkpoint_freq, recorder, info.sessions))
         try:
             model.learn(steps - model.num_timesteps, callback=callbacks, reset_num_timesteps=saved is None)
         finally:
