@@ -25,6 +25,10 @@ class RunLockedError(RuntimeError):
     """Another process is running the same run (same CSV)."""
 
 
+class RunFinishedError(RunLockedError):
+    """The run finished (its ``<csv>.done`` exists) in another process after this command had listed it as to run."""
+
+
 @dataclasses.dataclass
 class PreparedRun:
     """The envs and the constructor arguments of a run, before its model exists."""
@@ -128,10 +132,14 @@ def run_one(
     :param checkpoint_dir: The run's checkpoint folder
     :param checkpoint_freq: Env steps between checkpoints (0: none)
     :raises RunLockedError: If another process is running it (``<checkpoint_dir>.lock``, else ``<csv>.lock``, is locked)
+    :raises RunFinishedError: If it finished in another process (``<csv>.done``) before this one could take the lock:
+        its results are left as they are
     """
     label = algo if isinstance(algo, Label) else Label(algo)
     # The lock lives with the checkpoints (out of the results); without them, next to the CSV.
     with _run_lock(checkpoint_dir.with_suffix(".lock") if checkpoint_dir is not None else csv_path.with_suffix(".lock")):
+        if csv_path.with_suffix(".done").exists():
+            raise RunFinishedError(f"{csv_path}: finished by another process")
         prepared = prepare_run(label, env_id, seed, steps, overrides)
         description = _run_description(prepared, csv_path.parent.name, env_id, steps, eval_freq, eval_episodes)
         saved = latest_run_checkpoint(checkpoint_dir) if checkpoint_dir is not None else None

@@ -19,7 +19,7 @@ from typing import Any
 import torch as th
 
 from sb3_diffrep.benchmark.profiles import Label
-from sb3_diffrep.benchmark.runner import RunLockedError, run_one
+from sb3_diffrep.benchmark.runner import RunFinishedError, RunLockedError, run_one
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
@@ -91,11 +91,14 @@ def _die_with_parent(parent: int) -> None:
 
 
 def _worker(task: RunTask, threads: int, connection: Connection, parent: int) -> None:
-    """Run ``task`` in this (worker) process and send ``("done", seconds)``, ``("locked", text)`` or ``("error", text)``."""
+    """Run ``task`` in this (worker) process and send ``("done", seconds)``, ``("finished", text)`` (by another
+    process meanwhile), ``("locked", text)`` or ``("error", text)``."""
     _die_with_parent(parent)
     th.set_num_threads(threads)
     try:
         connection.send(("done", task.run()))
+    except RunFinishedError as error:
+        connection.send(("finished", str(error)))
     except RunLockedError as error:
         connection.send(("locked", str(error)))
     except Exception:
@@ -109,7 +112,8 @@ def _run_in_processes(todo: list[RunTask], jobs: int, threads: int) -> Iterator[
     Run each task in its own process (spawned: no fork of a process that holds torch's thread pools), ``jobs`` at a
     time. A fresh process per run keeps the peak-memory column the run's own.
 
-    :return: ``(task, status, value)`` as runs end: ``("done", seconds)``, ``("locked", text)`` or ``("error", text)``
+    :return: ``(task, status, value)`` as runs end: ``("done", seconds)``, ``("finished", text)``, ``("locked", text)``
+        or ``("error", text)``
     """
     context = multiprocessing.get_context("spawn")
     pending, running = list(todo), {}
@@ -148,7 +152,13 @@ def run_tasks(tasks: list[RunTask], jobs: int = 1, threads: int = 1) -> list[str
         elif status == "error":
             problems.append(f"{task}: {value.strip().splitlines()[-1]}")
             print(value, file=sys.stderr, flush=True)
-        print(f"[{i}/{len(todo)}] {task}: " + (f"done in {value:.0f} s" if status == "done" else status.upper()), flush=True)
+        if status == "done":
+            outcome = f"done in {value:.0f} s"
+        elif status == "finished":
+            outcome = "finished by another process"
+        else:
+            outcome = status.upper()
+        print(f"[{i}/{len(todo)}] {task}: {outcome}", flush=True)
     return problems
 
 
@@ -156,6 +166,8 @@ def _run_here(todo: list[RunTask]) -> Iterator[tuple[RunTask, str, Any]]:
     for task in todo:
         try:
             yield task, "done", task.run()
+        except RunFinishedError as error:
+            yield task, "finished", str(error)
         except RunLockedError as error:
             yield task, "locked", str(error)
         except Exception:
