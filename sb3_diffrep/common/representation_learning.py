@@ -297,51 +297,8 @@ class RepresentationLearning:
                 f"{self.num_timesteps}); the actor's parameters have diverged"
             ) from error
 
-    def sample_next_observations(
-        self,
-        observations: np.ndarray | dict[str, np.ndarray],
-        actions: np.ndarray,
-        n_samples: int = 16,
-        sampler: str = "langevin",
-        steps: int | None = None,
-        init: str | None = None,
-        seed: int | None = None,
-        **sampler_kwargs: Any,
-    ) -> np.ndarray | dict[str, np.ndarray]:
-        """
-        Sample next observations ``s′ ~ P(·|s, a)`` from the learned score ``ψ(s,a)ᵀ ζ(s̃′, β)`` with a reverse-time
-        sampler of :mod:`sb3_diffrep.common.sampling` (training never samples; this inspects the one-step model).
-
-        Inputs are in the env's units, as for ``predict``: observations as the env returns them (normalised here with
-        the ``VecNormalize`` statistics when the model has one) and actions in the env's action space (scaled here to
-        ``[-1, 1]`` by ``policy.scale_action``, as SB3 stores them). Returned samples are in the env's units too
-        (un-normalised with the ``VecNormalize`` statistics), for what the score model diffuses:
-
-        * vector observations: shape ``(batch, n_samples, *observation_shape)``; with ``stacked_frames`` > 1 only the
-          newest frame, ``(batch, n_samples, frame_dim)``; discrete observations as their relaxed one-hot / 0/1 vector;
-        * ``CnnPolicy``: the **latents of the target encoder** (the Polyak copy of ψ's encoder, standardised per
-          sample) that the score model diffuses, ``(batch, n_samples, latent_dim)``: images are not generated;
-        * ``Dict`` observations: a dict with the diffused keys only (``diffusion_target_keys``; for goal-conditioned
-          envs ``observation``), each as above.
-
-        :param observations: Observations ``s``, one or a batch (array, or dict of arrays for ``Dict`` spaces)
-        :param actions: Actions ``a`` in the env's action space, shape ``(batch, *action_shape)`` or ``action_shape``
-        :param n_samples: Samples per ``(s, a)`` pair (> 0)
-        :param sampler: ``"langevin"`` (annealed Langevin with DDIM moves between levels) or ``"ancestral"`` (DDPM)
-        :param steps: Number of noise levels visited, evenly spaced over the schedule (``None``: all of them). Cost per
-            level, in score-head calls on ``batch · n_samples`` rows: ``steps_per_level + 1`` (Langevin, 3 by default),
-            1 (ancestral)
-        :param init: ``"standard"`` (``N(0, σ²I)``, exact only when the noisiest ``ᾱ ≈ 0``) or ``"moment-matched"``
-            (the Gaussian with the moments of the noisiest perturbed law, from the replay buffer's diffusion targets;
-            needed for low-noise schedules such as the default ``beta_cdf``). ``None``: ``"moment-matched"`` when the
-            replay buffer holds transitions, ``"standard"`` otherwise
-        :param seed: Seed of the sampler's own random generator (the global random states are left untouched)
-        :param sampler_kwargs: Settings of the sampler, e.g. ``steps_per_level``, ``step_size`` (Langevin)
-        :return: The samples (array, or dict of arrays for ``Dict`` observations)
-        """
-        return model_sampling.sample_next_observations(
-            self, observations, actions, n_samples, sampler, steps, init, seed, **sampler_kwargs  # type: ignore[arg-type]
-        )
+    # s′ ~ P(·|s, a) from the learned score, for inspection (the model is the method's ``self``).
+    sample_next_observations = model_sampling.sample_next_observations
 
     @classmethod
     def load(  # type: ignore[misc]

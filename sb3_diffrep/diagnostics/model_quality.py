@@ -4,7 +4,7 @@ Quality of the learned one-step model ``s′ ~ P(·|s, a)`` of a :class:`~sb3_di
 policy in a separate env instance, never the replay buffer.
 
 One step. For each held-out ``(s, a, s′)``, ``n_samples`` draws of the model's ``sample_next_observations``
-(:meth:`~sb3_diffrep.common.representation_learning.RepresentationLearning.sample_next_observations`) give the sample
+(:func:`~sb3_diffrep.common.model_sampling.sample_next_observations`) give the sample
 mean (scored by the per-dimension R² against the true ``s′``) and the central 50 % and 90 % sample
 intervals per dimension (scored by their coverage: the share of true ``s′`` inside; a calibrated model covers 0.5 and
 0.9). Two baselines are fitted on the **training** transitions (the replay buffer's):
