@@ -28,7 +28,7 @@ def standard_tasks(*extra):
 
 def test_standard_profile_runs_and_budgets():
     budgets = {(task.env_id, task.name): task.steps for task in standard_tasks()}
-    expected = {(env, label): 50_000 for env in ENVS for label in ("diffrep_sac", "sac_loop2024", "sac")}
+    expected = {(env, label): 50_000 for env in ENVS for label in ("diffrep_sac", "diffrep_sac_zooloop", "sac_loop2024", "sac")}
     crossq_labels = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
     expected |= {(env, label): 20_000 for env in ENVS for label in crossq_labels}
     expected |= {("HalfCheetah-v5", "crossq_zoo"): 20_000}
@@ -51,6 +51,9 @@ def test_standard_label_settings():
     prepared, kwargs = settings("sac_loop2024")  # the shipped entry's SAC settings, read from the YAML
     assert prepared.label.algorithm_class is RunIntervalSAC and loop.items() <= kwargs.items()
     assert "policy_kwargs" not in kwargs
+    prepared, kwargs = settings("diffrep_sac_zooloop")  # DiffRepSAC with the sac label's loop
+    assert prepared.label.algorithm_class is DiffRepSAC and kwargs["learning_starts"] == 10_000
+    assert kwargs["ent_coef"] == "auto" and kwargs["target_update_interval"] == 1 and kwargs["batch_size"] == 256
     prepared, kwargs = settings("sac")
     assert prepared.label.algorithm_class is SAC and kwargs["learning_starts"] == 10_000 and "ent_coef" not in kwargs
     prepared, kwargs = settings("crossq", steps=20_000)

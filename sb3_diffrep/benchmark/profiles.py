@@ -112,6 +112,12 @@ STANDARD_LABELS: dict[str, Label] = {
         description="SB3 SAC with DiffRepSAC's SAC loop (the shipped entry's SAC settings), target updates counted "
         "over the run (RunIntervalSAC)",
     ),
+    "diffrep_sac_zooloop": Label(
+        "diffrep_sac",
+        overrides=dict(learning_starts=10_000, ent_coef="auto", target_update_interval=1),
+        description="DiffRepSAC, the shipped entry with the SAC loop of rl_zoo3's SAC entry (warm-up 10K, initial "
+        "temperature 1, target update every step): the representation with the sac label's loop (#13 part 4)",
+    ),
     "sac": Label("sac", description="SB3 SAC, rl_zoo3's entry (-v4)"),
     "crossq": Label(
         "crossq",
