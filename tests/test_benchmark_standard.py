@@ -28,7 +28,8 @@ def standard_tasks(*extra):
 
 def test_standard_profile_runs_and_budgets():
     budgets = {(task.env_id, task.name): task.steps for task in standard_tasks()}
-    expected = {(env, label): 50_000 for env in ENVS for label in ("diffrep_sac", "diffrep_sac_zooloop", "sac_loop2024", "sac")}
+    sac_labels = ("diffrep_sac", "diffrep_sac_zooloop", "sac_loop2024", "sac")
+    expected = {(env, label): 50_000 for env in ENVS for label in sac_labels}
     crossq_labels = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
     expected |= {(env, label): 20_000 for env in ENVS for label in crossq_labels}
     expected |= {("HalfCheetah-v5", "crossq_zoo"): 20_000}
