@@ -28,7 +28,8 @@ def standard_tasks(*extra):
 
 def test_standard_profile_runs_and_budgets():
     budgets = {(task.env_id, task.name): task.steps for task in standard_tasks()}
-    sac_labels = ("diffrep_sac", "diffrep_sac_zooloop", "sac_loop2024", "sac")
+    ablations = ("diffrep_sac_zooloop", "diffrep_sac_critic_trains_psi", "diffrep_sac_frozen_psi")
+    sac_labels = ("diffrep_sac", *ablations, "sac_loop2024", "sac")
     expected = {(env, label): 50_000 for env in ENVS for label in sac_labels}
     crossq_labels = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
     expected |= {(env, label): 20_000 for env in ENVS for label in crossq_labels}
@@ -55,6 +56,12 @@ def test_standard_label_settings():
     prepared, kwargs = settings("diffrep_sac_zooloop")  # DiffRepSAC with the sac label's loop
     assert prepared.label.algorithm_class is DiffRepSAC and kwargs["learning_starts"] == 10_000
     assert kwargs["ent_coef"] == "auto" and kwargs["target_update_interval"] == 1 and kwargs["batch_size"] == 256
+    for label, setting in [
+        ("diffrep_sac_critic_trains_psi", dict(critic_trains_psi=True)),
+        ("diffrep_sac_frozen_psi", dict(feature_updates=0)),
+    ]:
+        prepared, kwargs = settings(label)  # one representation setting changed, the shipped loop kept
+        assert prepared.label.algorithm_class is DiffRepSAC and (loop | setting).items() <= kwargs.items()
     prepared, kwargs = settings("sac")
     assert prepared.label.algorithm_class is SAC and kwargs["learning_starts"] == 10_000 and "ent_coef" not in kwargs
     prepared, kwargs = settings("crossq", steps=20_000)

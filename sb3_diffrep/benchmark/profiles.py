@@ -118,6 +118,17 @@ STANDARD_LABELS: dict[str, Label] = {
         description="DiffRepSAC, the shipped entry with the SAC loop of rl_zoo3's SAC entry (warm-up 10K, initial "
         "temperature 1, target update every step): the representation with the sac label's loop (#13 part 4)",
     ),
+    "diffrep_sac_critic_trains_psi": Label(
+        "diffrep_sac",
+        overrides=dict(critic_trains_psi=True),
+        description="DiffRepSAC, the shipped entry with the critic's TD gradient into ψ as well (#13 part 4)",
+    ),
+    "diffrep_sac_frozen_psi": Label(
+        "diffrep_sac",
+        overrides=dict(feature_updates=0),
+        description="DiffRepSAC, the shipped entry with ψ frozen at its random initialisation: the critic is linear on "
+        "random features of (s, a) (#13 part 4)",
+    ),
     "sac": Label("sac", description="SB3 SAC, rl_zoo3's entry (-v4)"),
     "crossq": Label(
         "crossq",
