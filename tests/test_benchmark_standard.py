@@ -134,3 +134,18 @@ def test_summary_area_steps_to_sac_final_and_wall_clock_curves(tmp_path):
     assert wall["slow"] == ["0.0 (1000)", "5.0 (2000)", "10.0 (3000)"]
     for name in ("curves_Pendulum-v1.png", "curves_Pendulum-v1_wallclock.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_steps_to_sac_final_ignores_the_warm_up(tmp_path):
+    steps = [1000, 2000, 3000]
+    for seed in range(3):  # SAC's final IQM: 30
+        write_run(tmp_path, "Ant-v5", "sac", seed, zip(steps, [10.0, 20.0, 30.0], [1, 2, 3], strict=True))
+    # The untrained policy scores 100 at the 1000-step evaluation (end of the warm-up), then learning drops it to 10.
+    for label, warmup, expected in (("standing", 1000, "3000"), ("no_warmup_recorded", None, "1000")):
+        settings = {"learning_starts": str(warmup)} if warmup is not None else {}
+        info = {"finished": True, "algorithm": "x.Alg", "settings": settings, "sessions": []}
+        for seed in range(3):
+            write_run(tmp_path, "Ant-v5", label, seed, zip(steps, [100.0, 10.0, 40.0], [1, 2, 3], strict=True), info)
+        summary = summarize(tmp_path, ["Ant-v5"], ["sac", label], window=1000)
+        row = next(line.split("|") for line in summary.splitlines() if line.startswith(f"| {label} |"))
+        assert row[7].strip() == expected

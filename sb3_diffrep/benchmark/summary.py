@@ -7,8 +7,10 @@ Per env, one row per label (its finished seeds):
   with a percentile-bootstrap interval (>= 3 seeds);
 * **AUC**: per seed, the trapezoid area under the evaluation curve from the first to the last evaluation divided by
   that span (an average return over training, :func:`~sb3_diffrep.benchmark.stats.area_under_curve`), mean ± std;
-* **steps to SAC's final**: the first evaluation step at which the label's IQM over seeds reaches the final-return IQM
-  of the ``sac`` label ("not reached" otherwise; "–" without ``sac`` runs);
+* **steps to SAC's final**: the first evaluation step after the label's warm-up (``learning_starts`` in its runs'
+  ``seed<k>.json``) at which the label's IQM over seeds reaches the final-return IQM of the ``sac`` label ("not
+  reached" otherwise; "–" without ``sac`` runs); evaluations of the untrained policy do not count (on Ant-v5 standing
+  still scores about 1000, more than any policy learned in 50K steps);
 * **last-window mean**: the paper's statistic (per seed, the mean of the evaluations in the last ``window`` env steps);
 * **env steps/s** (training time only) and its ratio to ``sac``.
 
@@ -82,8 +84,16 @@ def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     return ["", *lines]
 
 
-def _row(label: str, runs: list[np.ndarray], window: int, sac_final: float | None, speeds: dict[str, float]) -> str:
-    """One label's row of the env table."""
+def _warmup(out: Path, env_id: str, label: str) -> int:
+    """:return: The largest ``learning_starts`` of the label's finished runs (``seed<k>.json``), 0 if none records it"""
+    infos = [json.loads(path.read_text()) for path in (out / "runs" / env_id / label).glob("seed*.json")]
+    return max((int(info["settings"].get("learning_starts", 0)) for info in infos if info.get("finished")), default=0)
+
+
+def _row(
+    label: str, runs: list[np.ndarray], window: int, sac_final: float | None, speeds: dict[str, float], warmup: int = 0
+) -> str:
+    """One label's row of the env table (``warmup``: env steps of the untrained policy, see the module docstring)."""
     final = np.array([run["eval_return_mean"][-1] for run in runs])
     windowed = np.array([run["eval_return_mean"][run["step"] > run["step"][-1] - window].mean() for run in runs])
     auc = np.array([area_under_curve(run["step"], run["eval_return_mean"]) for run in runs])
@@ -94,7 +104,8 @@ def _row(label: str, runs: list[np.ndarray], window: int, sac_final: float | Non
     reach = "–"
     if sac_final is not None:
         steps, curves = _common(runs, "eval_return_mean")
-        reached = steps_to_reach(steps, interquartile_mean(curves), sac_final)
+        trained = steps > warmup
+        reached = steps_to_reach(steps[trained], interquartile_mean(curves[:, trained]), sac_final)
         reach = "not reached" if reached is None else str(reached)
     budgets = "/".join(str(int(step)) for step in sorted({int(run["step"][-1]) for run in runs}))
     ratio = f"{speeds[label] / speeds['sac']:.2f}" if "sac" in speeds else "–"
@@ -156,7 +167,9 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
     if "sac" in runs_by_label:
         sac_final = float(interquartile_mean(np.array([run["eval_return_mean"][-1] for run in runs_by_label["sac"]])))
     lines = [f"## {env_id}", "", *_TABLE_HEADER]
-    lines += [_row(label, runs, window, sac_final, speeds) for label, runs in runs_by_label.items()]
+    lines += [
+        _row(label, runs, window, sac_final, speeds, _warmup(out, env_id, label)) for label, runs in runs_by_label.items()
+    ]
     lines += _wallclock_table(runs_by_label)
     lines += _success_table(runs_by_label)
     lines += _settings_section(out, env_id, list(runs_by_label))
