@@ -84,10 +84,15 @@ def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     return ["", *lines]
 
 
-def _warmup(out: Path, env_id: str, label: str) -> int:
-    """:return: The largest ``learning_starts`` of the label's finished runs (``seed<k>.json``), 0 if none records it"""
-    infos = [json.loads(path.read_text()) for path in (out / "runs" / env_id / label).glob("seed*.json")]
-    return max((int(info["settings"].get("learning_starts", 0)) for info in infos if info.get("finished")), default=0)
+def _finished_infos(out: Path, env_id: str, label: str) -> list[dict[str, Any]]:
+    """:return: The ``seed<k>.json`` of the label's finished runs, in seed order"""
+    infos = [json.loads(path.read_text()) for path in sorted((out / "runs" / env_id / label).glob("seed*.json"))]
+    return [info for info in infos if info.get("finished")]
+
+
+def _warmup(infos: list[dict[str, Any]]) -> int:
+    """:return: The largest ``learning_starts`` of the runs (their ``seed<k>.json``), 0 if none records it"""
+    return max((int(info["settings"].get("learning_starts", 0)) for info in infos), default=0)
 
 
 def _row(
@@ -143,12 +148,10 @@ def _wallclock_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     return lines
 
 
-def _settings_section(out: Path, env_id: str, labels: list[str]) -> list[str]:
+def _settings_section(infos_by_label: dict[str, list[dict[str, Any]]]) -> list[str]:
     """Each label's effective settings and the commits of its runs (from ``seed<k>.json``)."""
     lines = []
-    for label in labels:
-        infos = [json.loads(path.read_text()) for path in sorted((out / "runs" / env_id / label).glob("seed*.json"))]
-        infos = [info for info in infos if info.get("finished")]
+    for label, infos in infos_by_label.items():
         if not infos:
             continue
         commits = sorted(
@@ -166,13 +169,14 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
     sac_final = None
     if "sac" in runs_by_label:
         sac_final = float(interquartile_mean(np.array([run["eval_return_mean"][-1] for run in runs_by_label["sac"]])))
+    infos_by_label = {label: _finished_infos(out, env_id, label) for label in runs_by_label}
     lines = [f"## {env_id}", "", *_TABLE_HEADER]
     lines += [
-        _row(label, runs, window, sac_final, speeds, _warmup(out, env_id, label)) for label, runs in runs_by_label.items()
+        _row(label, runs, window, sac_final, speeds, _warmup(infos_by_label[label])) for label, runs in runs_by_label.items()
     ]
     lines += _wallclock_table(runs_by_label)
     lines += _success_table(runs_by_label)
-    lines += _settings_section(out, env_id, list(runs_by_label))
+    lines += _settings_section(infos_by_label)
     for suffix, field, xlabel in (("", "step", "env steps"), ("_wallclock", "wall_time_s", "wall-clock time (s)")):
         figure, axis = plt.subplots(figsize=(6, 4))
         for label, runs in runs_by_label.items():
