@@ -8,7 +8,7 @@ from sb3_diffrep.benchmark import PROFILES, constructor_kwargs, interquartile_me
 
 def test_entries_per_algorithm():
     # ours from the shipped YAML, the baselines from rl_zoo3 (v4 entry for a v5 task)
-    assert zoo_entry("diffrep_sac", "HalfCheetah-v5")["learning_starts"] == 25000
+    assert zoo_entry("diffrep_sac", "HalfCheetah-v5")["learning_starts"] == 10000
     assert zoo_entry("sac", "HalfCheetah-v5")["learning_starts"] == 10000
     assert zoo_entry("crossq", "Hopper-v5")["policy_delay"] == 3
     kwargs, env_kwargs = constructor_kwargs(zoo_entry("diffrep_sac", "Ant-v5"))
@@ -92,9 +92,9 @@ def test_labelled_diffrep_runs_share_the_summary(tmp_path):
     common += ["--window", "150", "--out", str(tmp_path), "--threads", "1"]
     main(["--algos", "diffrep_sac", "sac", *common])
     main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", *common])
-    main(
-        ["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common]
-    )  # skipped: done
+    main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", *common])  # skipped: done
+    with pytest.raises(SystemExit, match=r"bilinear/seed0: oops None recorded, '1' now"):  # other settings: refused
+        main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common])
     main(["--algos", "sac", "--baseline-suffix", "_temp", "--baseline-kwargs", "dict(ent_coef='auto_0.1')", *common])
     summary = (tmp_path / "summary.md").read_text()
     for label in ("diffrep_sac", "sac", "bilinear", "sac_temp"):

@@ -141,3 +141,20 @@ def test_a_run_finished_by_another_process_meanwhile_is_left_as_it_is(tmp_path):
         task.run()
     assert [status for _, status, _ in _run_here([task])] == ["finished"]
     assert task.csv_path.read_text() == "the other process's results\n"
+
+
+def test_runs_on_record_with_other_settings_are_refused(tmp_path):
+    """A label whose settings changed since its runs: neither counted as the new settings' runs nor resumed."""
+    main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])
+    wider = "dict(policy_kwargs=dict(net_arch=[16]), batch_size=64)"
+    with pytest.raises(SystemExit, match=r"runs/Pendulum-v1/sac/seed0: batch_size '32' recorded, '64' now"):
+        main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", wider])
+    with pytest.raises(SystemExit, match=r"steps '200' recorded, '300' now"):
+        main([*arguments(tmp_path, 300, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])
+    before = evaluations(tmp_path, "sac")
+    (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.done").unlink()  # unfinished: its JSON is on record too
+    with pytest.raises(SystemExit, match="other settings than their label's now"):
+        main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", wider])
+    assert evaluations(tmp_path, "sac") == before
+    main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])  # same settings: runs
+    assert (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.done").exists()

@@ -14,7 +14,7 @@ from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
 from sb3_diffrep.benchmark.cli import build_parser, plan_tasks, select_labels
 from sb3_diffrep.benchmark.runner import prepare_run
 from sb3_diffrep.benchmark.stats import area_under_curve
-from sb3_diffrep.diffrep_sac import DiffRepSAC
+from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS, DiffRepSAC
 
 ENVS = ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5"]
 
@@ -28,7 +28,7 @@ def standard_tasks(*extra):
 
 def test_standard_profile_runs_and_budgets():
     budgets = {(task.env_id, task.name): task.steps for task in standard_tasks()}
-    ablations = ("diffrep_sac_zooloop", "diffrep_sac_critic_trains_psi", "diffrep_sac_frozen_psi")
+    ablations = ("diffrep_sac_loop2024", "diffrep_sac_critic_trains_psi", "diffrep_sac_frozen_psi")
     sac_labels = ("diffrep_sac", *ablations, "sac_loop2024", "sac")
     expected = {(env, label): 50_000 for env in ENVS for label in sac_labels}
     crossq_labels = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
@@ -47,21 +47,21 @@ def settings(label, env_id="HalfCheetah-v5", steps=50_000):
 
 
 def test_standard_label_settings():
-    loop = dict(ent_coef="auto_0.1", target_update_interval=2, batch_size=256, learning_starts=12_500)  # warm-up capped
-    prepared, kwargs = settings("diffrep_sac")
-    assert prepared.label.algorithm_class is DiffRepSAC and loop.items() <= kwargs.items()
-    prepared, kwargs = settings("sac_loop2024")  # the shipped entry's SAC settings, read from the YAML
-    assert prepared.label.algorithm_class is RunIntervalSAC and loop.items() <= kwargs.items()
+    zoo_loop = dict(ent_coef="auto", target_update_interval=1, batch_size=256, learning_starts=10_000)
+    loop2024 = dict(ent_coef="auto_0.1", target_update_interval=2, batch_size=256, learning_starts=12_500)  # 25K capped
+    prepared, kwargs = settings("diffrep_sac")  # the shipped entry: rl_zoo3's SAC loop
+    assert prepared.label.algorithm_class is DiffRepSAC and zoo_loop.items() <= kwargs.items()
+    prepared, kwargs = settings("diffrep_sac_loop2024")  # the 2024 reference code's loop
+    assert prepared.label.algorithm_class is DiffRepSAC and loop2024.items() <= kwargs.items()
+    prepared, kwargs = settings("sac_loop2024")  # SB3's SAC with the same loop
+    assert prepared.label.algorithm_class is RunIntervalSAC and loop2024.items() <= kwargs.items()
     assert "policy_kwargs" not in kwargs
-    prepared, kwargs = settings("diffrep_sac_zooloop")  # DiffRepSAC with the sac label's loop
-    assert prepared.label.algorithm_class is DiffRepSAC and kwargs["learning_starts"] == 10_000
-    assert kwargs["ent_coef"] == "auto" and kwargs["target_update_interval"] == 1 and kwargs["batch_size"] == 256
     for label, setting in [
         ("diffrep_sac_critic_trains_psi", dict(critic_trains_psi=True)),
         ("diffrep_sac_frozen_psi", dict(feature_updates=0)),
     ]:
         prepared, kwargs = settings(label)  # one representation setting changed, the shipped loop kept
-        assert prepared.label.algorithm_class is DiffRepSAC and (loop | setting).items() <= kwargs.items()
+        assert prepared.label.algorithm_class is DiffRepSAC and (zoo_loop | setting).items() <= kwargs.items()
     prepared, kwargs = settings("sac")
     assert prepared.label.algorithm_class is SAC and kwargs["learning_starts"] == 10_000 and "ent_coef" not in kwargs
     prepared, kwargs = settings("crossq", steps=20_000)
@@ -73,6 +73,29 @@ def test_standard_label_settings():
     assert prepared.label.algorithm_class is CrossQ and kwargs["policy_kwargs"]["net_arch"]["qf"] == [2048, 2048]
     for label in PROFILES["standard"].labels:  # the shipped Ant-v5 entry's 27-dim observation for every algorithm
         assert settings(label, "Ant-v5", 1000)[0].env.observation_space.shape == (27,)
+
+
+def widths(model):
+    return [layer.out_features for layer in model.policy.modules() if isinstance(layer, th.nn.Linear)]
+
+
+def test_explicit_crossq_default_widths_are_the_class_default():
+    # the pre-training labels name DiffRepCrossQ's default widths (as their runs recorded them); same networks
+    default, _ = settings("diffrep_crossq", steps=20_000)
+    explicit, kwargs = settings("diffrep_crossq_pretrain5k", steps=20_000)
+    assert kwargs["policy_kwargs"]["net_arch"] == {"pi": [256, 256], "qf": [1024, 1024]}
+    assert widths(explicit.new_model()) == widths(default.new_model())
+
+
+def test_paper_profile_keeps_the_reference_loop():
+    parser = build_parser()
+    args = parser.parse_args(["--profile", "paper", "--envs", "Hopper-v5", "--seeds", "1"])
+    labels = select_labels(args, PROFILES["paper"], parser)
+    loop = {key: value for key, value in REFERENCE_SAC_KWARGS["neurips2024"].items() if key != "gamma"}
+    prepared = prepare_run(labels["diffrep_sac"], "Hopper-v5", 0, 200_000)
+    assert loop.items() <= prepared.kwargs.items() and prepared.kwargs["learning_starts"] == 25_000
+    prepared = prepare_run(labels["sac"], "Hopper-v5", 0, 200_000)  # the baselines keep their zoo entries
+    assert prepared.kwargs["learning_starts"] == 10_000 and "ent_coef" not in prepared.kwargs
 
 
 @pytest.mark.parametrize("interval", [1, 2, 3])

@@ -1,6 +1,7 @@
 """Review fixes: user settings beat variants, targets get running statistics, what is stored is checked, one
 optimizer per parameter, the named gradient steps, the variants' promises and loading models saved by 0.1."""
 
+import inspect
 from pathlib import Path
 
 import gymnasium as gym
@@ -9,13 +10,15 @@ import pytest
 import torch as th
 import yaml
 from gymnasium import spaces
+from stable_baselines3 import SAC
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
 from sb3_diffrep import DiffRepSAC
-from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS, DiffRepSACPolicy
+from sb3_diffrep.benchmark import zoo_entry
+from sb3_diffrep.diffrep_sac import DiffRepSACPolicy
 from sb3_diffrep.common.torch_layers import TanhRescale
 from tests.helpers import tiny_kwargs
 
@@ -289,11 +292,15 @@ def test_spectral2025_variant_matches_its_reference_code():
     model.learn(30)
 
 
-def test_reference_sac_kwargs_agree_with_the_shipped_yaml():
+def test_shipped_mujoco_entries_take_the_zoo_sac_loop():
+    # since 0.2.0 the MuJoCo entries' SAC loop is rl_zoo3's SAC entry's (docs/benchmarks.md, "The SAC loop"), not the
+    # 2024 reference code's (REFERENCE_SAC_KWARGS["neurips2024"], kept for the paper profile)
     entries = yaml.safe_load((Path(__file__).parents[1] / "zoo_hyperparams" / "diffrep_sac.yml").read_text())
-    entry = entries["HalfCheetah-v5"]
-    for key, value in REFERENCE_SAC_KWARGS["neurips2024"].items():
-        assert entry.get(key, 0.99 if key == "gamma" else None) == value, key
+    defaults = inspect.signature(SAC.__init__).parameters
+    for env_id in ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5"]:
+        zoo = zoo_entry("sac", env_id)
+        for key in ("learning_starts", "ent_coef", "target_update_interval", "batch_size"):
+            assert entries[env_id][key] == zoo.get(key, defaults[key].default), (env_id, key)
 
 
 # --- models saved by 0.1.0 -------------------------------------------------------------------------------------------

@@ -168,8 +168,8 @@ def test_yaml_entries_construct(tmp_path):
         model, _ = manager.setup_experiment()
         assert isinstance(model, DiffRepSAC), env_id
         if env_id in mujoco_v5:
-            assert model.variant is None and model.learning_starts == 25000, env_id
-            assert model.policy.score_model == "energy" and model.target_update_interval == 2, env_id
+            assert model.variant is None and model.learning_starts == 10000 and model.ent_coef == "auto", env_id
+            assert model.policy.score_model == "energy" and model.target_update_interval == 1, env_id
         if "MaskedVel" in env_id:
             assert (
                 model.policy.stacked_frames == 3

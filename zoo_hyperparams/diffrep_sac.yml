@@ -7,11 +7,13 @@
 #
 # Sources of the non-default values:
 #   [zoo]   rl_zoo3 2.9.2 hyperparams/sac.yml, the SAC entry for the same task (its -v4 entry for MuJoCo)
-#   [rlrep] the NeurIPS 2024 Diff-SR-SAC MuJoCo code (haotiansun14/rl-rep, agent/diffsrsac, main.py), its SAC
-#           loop: 25k random warm-up steps, initial temperature 0.1, target update every 2 steps, batch 256.
-#           Its representation settings (bilinear head, 4 representation updates at lr 3e-3, 1% epsilon-greedy,
-#           ELU actor) are `variant: neurips2024`; add  -params variant:"'neurips2024'"  to train with them
-#           (about 6x slower per env step on a CPU, docs/perf-notes.md). Without it: the library defaults
+#   [rlrep] the NeurIPS 2024 Diff-SR-SAC MuJoCo code (haotiansun14/rl-rep, agent/diffsrsac, main.py). Its SAC
+#           loop (25k random warm-up steps, initial temperature 0.1, target update every 2 steps, batch 256;
+#           sb3_diffrep.diffrep_sac.REFERENCE_SAC_KWARGS["neurips2024"]) was the MuJoCo entries' in 0.1.x; add
+#             -params learning_starts:25000 ent_coef:"'auto_0.1'" target_update_interval:2
+#           to train with it. Its representation settings (bilinear head, 4 representation updates at lr 3e-3, 1%
+#           epsilon-greedy, ELU actor) are `variant: neurips2024`; add  -params variant:"'neurips2024'"  to train
+#           with them (about 6x slower per env step on a CPU, docs/perf-notes.md). Without it: the library defaults
 #           (energy score head, one representation update at lr 3e-4, reward head 0.1; README "Library defaults").
 #   [paper] the paper's protocol: 200K environment steps on the MBBL tasks (Table 1)
 #   [cpu]   a deviation for cost on CPUs, with the measurement in the comment
@@ -43,28 +45,32 @@ MountainCarContinuous-v0:
   use_sde: True
   policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64], critic_net_arch=[256], use_expln=True)"
 
-# MuJoCo: [paper] 200K steps; [rlrep] SAC loop; library-default representation.
+# MuJoCo: [paper] 200K steps; [zoo] SAC loop (the zoo's SAC -v4 MuJoCo entries: 10k warm-up steps, initial
+# temperature 1, target update every step, batch 256); library-default representation.
+# The SAC loop is the zoo's, not [rlrep]'s, since 0.2.0: on the standard profile (50K steps, 3 seeds,
+# docs/benchmarks.md) it gave DiffRepSAC a higher return and area under the curve on HalfCheetah, Hopper, Walker2d
+# and Ant (v5) than the reference code's loop.
 # buffer_size 2e5 = the whole run (identical to the reference's 1e6 for a 200K-step run, 5x less memory).
-HalfCheetah-v5: &mujoco-paper
+HalfCheetah-v5: &mujoco
   n_timesteps: !!float 2e5
   policy: 'MlpPolicy'
-  learning_starts: 25000
-  ent_coef: 'auto_0.1'
-  target_update_interval: 2
+  learning_starts: 10000
+  ent_coef: 'auto'
+  target_update_interval: 1
   batch_size: 256
   buffer_size: 200000
 
 # MBBL gym_fhopper (Hopper-ET) = Hopper-v5 defaults
 Hopper-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
 
 # MBBL gym_fwalker2d (Walker-ET) = Walker2d-v5 defaults
 Walker2d-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
 
 # MBBL gym_fant (Ant-ET, 27-dim observation) = Ant-v5 without the contact forces (v5's default obs is 105-dim)
 Ant-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
   env_kwargs:
     include_cfrc_ext_in_observation: False
 
@@ -72,47 +78,47 @@ Ant-v5:
 # [cpu] with variant neurips2024 also pass  -params "policy_kwargs:dict(score_model='energy')": the bilinear
 # head's zeta has d x 348 outputs (~46M parameters), ~706 ms per representation update on a 2-core CPU.
 Humanoid-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
 
 # MBBL gym_slimhumanoid (S-Humanoid-ET, 45-dim observation): registered by sb3_diffrep.envs
 SlimHumanoid-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
 
 # [zoo] gamma 0.999 (Swimmer-v4 entry); not an MBBL task
 Swimmer-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
   gamma: 0.999
 
 # MBBL gym_reacher = Reacher-v5 (50-step episodes); no zoo SAC entry
 Reacher-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
 
 # MBBL gym_invertedPendulum differs (reward -theta^2, 100 steps, no termination); v5 gives +1 per step
 InvertedPendulum-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
 
 # not an MBBL task; no zoo SAC entry
 InvertedDoublePendulum-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
 
 # not an MBBL task; no zoo SAC entry
 Pusher-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
 
 # State-based POMDPs (sb3_diffrep.envs): positions only, velocities hidden (MaskVelocityWrapper), with a history of
 # the last 3 observations (the authors' image code stacks 3 frames). DiffRepSAC sees the stacked observation and
 # diffuses the newest frame of the next one (stacked_frames is set from VecFrameStack). Otherwise the MuJoCo entry.
 # The same wrappers on any task:  env_wrapper: sb3_diffrep.common.wrappers.MaskVelocityWrapper  +  frame_stack: 3
 HalfCheetah-MaskedVel-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
   frame_stack: 3
 
 Hopper-MaskedVel-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
   frame_stack: 3
 
 Walker2d-MaskedVel-v5:
-  <<: *mujoco-paper
+  <<: *mujoco
   frame_stack: 3
 
 # Goal-conditioned gymnasium-robotics tasks with HER. [zoo] the zoo's SAC/TQC FetchReach-v1 entry: VecNormalize on

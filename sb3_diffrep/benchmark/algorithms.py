@@ -22,7 +22,7 @@ ALGORITHMS: dict[str, type[OffPolicyAlgorithm]] = {
 class RunIntervalSAC(SAC):
     """
     SB3's SAC with ``target_update_interval`` counted over the whole run, as DiffRepSAC counts it: the control that
-    gives SAC DiffRepSAC's SAC loop (the ``sac_loop2024`` label).
+    gives SAC the 2024 reference code's SAC loop (the ``sac_loop2024`` label, the control of ``diffrep_sac_loop2024``).
 
     SB3's ``SAC.train`` updates the targets when ``gradient_step % target_update_interval == 0``, with
     ``gradient_step`` restarting at 0 in every ``train()`` call; at ``train_freq=1, gradient_steps=1`` each call has

@@ -40,6 +40,7 @@ import torch as th
 from sb3_diffrep.benchmark.algorithms import ALGORITHMS
 from sb3_diffrep.benchmark.config import evaluate_kwargs
 from sb3_diffrep.benchmark.profiles import AD_HOC_PROFILE, PROFILES, Label, Profile
+from sb3_diffrep.benchmark.runner import RecordedSettingsError
 from sb3_diffrep.benchmark.scheduler import RunTask, run_tasks
 from sb3_diffrep.benchmark.summary import summarize
 from sb3_diffrep.benchmark.throughput import throughput
@@ -91,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--baseline-kwargs",
         default="dict()",
-        help="arguments over the baselines' YAML entries, e.g. DiffRepSAC's SAC loop: "
+        help="arguments over the baselines' YAML entries, e.g. the 2024 reference code's SAC loop: "
         "\"dict(ent_coef='auto_0.1', target_update_interval=2, learning_starts=25000)\"",
     )
     parser.add_argument("--baseline-suffix", default="", help="appended to the baselines' labels (e.g. _loop2024)")
@@ -116,7 +117,12 @@ def select_labels(args: argparse.Namespace, profile: Profile, parser: argparse.A
         parser.error("--labels selects among a profile's labels (--profile standard), not with --algos")
     else:
         algos = args.algos or list(profile.algos)
-        chosen = {args.diffrep_name if algo == "diffrep_sac" else algo + args.baseline_suffix: Label(algo) for algo in algos}
+        chosen = {
+            args.diffrep_name if algo == "diffrep_sac" else algo + args.baseline_suffix: Label(
+                algo, overrides=profile.algo_overrides.get(algo, {})
+            )
+            for algo in algos
+        }
         if len(chosen) < len(algos):
             parser.error(f"--diffrep-name {args.diffrep_name!r} is also the label of a baseline")
     return {
@@ -163,7 +169,8 @@ def main(argv: list[str] | None = None) -> None:
     ``python -m sb3_diffrep.benchmark [options]`` (see the module docstring).
 
     :param argv: Command line without the program name (default: ``sys.argv[1:]``)
-    :raises SystemExit: After the summary, if runs failed
+    :raises SystemExit: After the summary, if runs failed; before any run, if runs on record were made with other
+        settings than their label's now (:func:`~sb3_diffrep.benchmark.scheduler.check_recorded_settings`)
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -186,7 +193,10 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("give --envs or --profile")
     labels = select_labels(args, profile, parser)
     tasks = plan_tasks(args, profile, labels)
-    problems = run_tasks(tasks, jobs=args.jobs, threads=args.threads or 1)
+    try:
+        problems = run_tasks(tasks, jobs=args.jobs, threads=args.threads or 1)
+    except RecordedSettingsError as error:
+        raise SystemExit(str(error)) from None
     envs = list(dict.fromkeys(task.env_id for task in tasks))
     print(summarize(Path(args.out), envs, list(labels), args.window or profile.window))
     if problems:

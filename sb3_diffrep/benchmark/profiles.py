@@ -12,6 +12,8 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_diffrep.benchmark.algorithms import ALGORITHMS, RunIntervalSAC
 from sb3_diffrep.benchmark.config import zoo_entry
+from sb3_diffrep.diffrep_crossq.policies import DEFAULT_NET_ARCH
+from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +63,8 @@ class Profile:
     :param labels: Run label → what it trains; ``None``: the labels come from ``algos`` (and ``--algos``)
     :param budgets: Run label → (Gymnasium id → env steps): the label runs on these envs of the profile only, with
         these budgets; labels not listed run on every env with its ``envs`` budget
+    :param algo_overrides: Algorithm → constructor arguments over its entry, for the labels made from ``algos``
+        (``--diffrep-kwargs``/``--baseline-kwargs`` go over them)
     """
 
     envs: dict[str, int]
@@ -71,6 +75,7 @@ class Profile:
     algos: tuple[str, ...] = ("diffrep_sac", "sac", "tqc", "crossq")
     labels: dict[str, Label] | None = None
     budgets: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    algo_overrides: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
 
     def budget(self, label: str, env_id: str) -> int | None:
         """:return: The env steps of ``label`` on ``env_id`` (an env of the profile), ``None`` if it does not run there"""
@@ -83,17 +88,28 @@ def _sac_arguments() -> set[str]:
     return set(inspect.signature(SAC.__init__).parameters) - {"self", "policy", "env", "policy_kwargs"}
 
 
+#: The SAC loop of the NeurIPS 2024 reference code (haotiansun14/rl-rep): warm-up 25K, initial temperature 0.1,
+#: target update every 2nd gradient step, batch 256 (``REFERENCE_SAC_KWARGS["neurips2024"]`` without its ``gamma``,
+#: 0.99 in every entry it applies to). The shipped MuJoCo entries used it in 0.1.x; the ``*_loop2024`` labels and the
+#: paper profile keep it.
+REFERENCE_LOOP_2024: dict[str, Any] = {
+    key: value for key, value in REFERENCE_SAC_KWARGS["neurips2024"].items() if key != "gamma"
+}
+
+
 def sac_loop_entry(env_id: str) -> dict[str, Any]:
     """
-    rl_zoo3's SAC entry for the task with DiffRepSAC's SAC loop: every SAC constructor argument the shipped
+    rl_zoo3's SAC entry for the task with DiffRepSAC's reference SAC loop: every SAC constructor argument the shipped
     ``diffrep_sac`` entry sets (for the MuJoCo tasks ``learning_starts``, ``ent_coef``, ``target_update_interval``,
-    ``batch_size``, ``buffer_size``), read from the YAML; not its ``policy_kwargs`` (DiffRepSAC's networks).
+    ``batch_size``, ``buffer_size``), read from the YAML, then :data:`REFERENCE_LOOP_2024`; not its ``policy_kwargs``
+    (DiffRepSAC's networks).
 
     :param env_id: Gymnasium id
     :return: The raw entry
     """
     shipped = zoo_entry("diffrep_sac", env_id)
-    return {**zoo_entry("sac", env_id), **{key: value for key, value in shipped.items() if key in _sac_arguments()}}
+    sac_settings = {key: value for key, value in shipped.items() if key in _sac_arguments()}
+    return {**zoo_entry("sac", env_id), **sac_settings, **REFERENCE_LOOP_2024}
 
 
 #: Seeds and evaluation of the CPU-sized profiles.
@@ -104,19 +120,23 @@ STANDARD_ENVS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5")
 
 #: The labels of the standard profile.
 STANDARD_LABELS: dict[str, Label] = {
-    "diffrep_sac": Label("diffrep_sac", description="DiffRepSAC, the shipped zoo entry"),
+    "diffrep_sac": Label(
+        "diffrep_sac",
+        description="DiffRepSAC, the shipped zoo entry (its SAC loop is rl_zoo3's SAC entry's: warm-up 10K, initial "
+        "temperature 1, target update every step)",
+    ),
+    "diffrep_sac_loop2024": Label(
+        "diffrep_sac",
+        overrides=REFERENCE_LOOP_2024,
+        description="DiffRepSAC, the shipped entry with the 2024 reference code's SAC loop (warm-up 25K, initial "
+        "temperature 0.1, target update every 2nd step): the shipped entry in 0.1.x (#13 part 4)",
+    ),
     "sac_loop2024": Label(
         "sac",
         entry=sac_loop_entry,
         algorithm=RunIntervalSAC,
-        description="SB3 SAC with DiffRepSAC's SAC loop (the shipped entry's SAC settings), target updates counted "
+        description="SB3 SAC with the 2024 reference code's SAC loop (as diffrep_sac_loop2024), target updates counted "
         "over the run (RunIntervalSAC)",
-    ),
-    "diffrep_sac_zooloop": Label(
-        "diffrep_sac",
-        overrides=dict(learning_starts=10_000, ent_coef="auto", target_update_interval=1),
-        description="DiffRepSAC, the shipped entry with the SAC loop of rl_zoo3's SAC entry (warm-up 10K, initial "
-        "temperature 1, target update every step): the representation with the sac label's loop (#13 part 4)",
     ),
     "diffrep_sac_critic_trains_psi": Label(
         "diffrep_sac",
@@ -145,13 +165,17 @@ STANDARD_LABELS: dict[str, Label] = {
     "diffrep_crossq_pretrain5k": Label(
         "diffrep_crossq",
         drop_policy_kwargs=("net_arch",),
-        overrides=dict(representation_pretrain_steps=5000),
+        overrides=dict(representation_pretrain_steps=5000, policy_kwargs=dict(net_arch=DEFAULT_NET_ARCH)),
         description="as diffrep_crossq, ψ pre-trained by 5000 score-matching updates on the warm-up transitions (#15)",
     ),
     "diffrep_crossq_pretrain5k_rff32_int3": Label(
         "diffrep_crossq",
         drop_policy_kwargs=("net_arch",),
-        overrides=dict(representation_pretrain_steps=5000, representation_interval=3, policy_kwargs=dict(rff_dim=32)),
+        overrides=dict(
+            representation_pretrain_steps=5000,
+            representation_interval=3,
+            policy_kwargs=dict(net_arch=DEFAULT_NET_ARCH, rff_dim=32),
+        ),
         description="as diffrep_crossq_pretrain5k with 32 RFF features and ψ updated every 3rd gradient step: CrossQ's "
         "arithmetic per step (docs/perf-notes.md)",
     ),
@@ -168,7 +192,8 @@ PROFILES: dict[str, Profile] = {
     ),
     # State-based POMDPs: velocities hidden, the last 3 observations stacked (zoo_hyperparams, *-MaskedVel-v5).
     "pomdp": Profile(envs={"HalfCheetah-MaskedVel-v5": 20_000, "Hopper-MaskedVel-v5": 20_000}, **_SHORT_PROFILE),
-    # The paper's protocol on the Gymnasium v5 versions of its MBBL tasks (README, "With the RL zoo").
+    # The paper's protocol on the Gymnasium v5 versions of its MBBL tasks (README, "With the RL zoo"), DiffRepSAC with
+    # the reference code's SAC loop (the paper's runs).
     "paper": Profile(
         envs={
             env: 200_000
@@ -178,8 +203,10 @@ PROFILES: dict[str, Profile] = {
         eval_freq=5000,
         eval_episodes=10,
         window=10_000,
+        algo_overrides={"diffrep_sac": REFERENCE_LOOP_2024},
     ),
-    # The MuJoCo suite against SAC (zoo entry and DiffRepSAC's loop) and CrossQ (docs/benchmarks.md, "Standard profile").
+    # The MuJoCo suite against SAC (zoo entry; both algorithms also with the 2024 reference loop) and CrossQ
+    # (docs/benchmarks.md, "Standard profile").
     "standard": Profile(
         envs=dict.fromkeys(STANDARD_ENVS, 50_000),
         seeds=3,

@@ -29,6 +29,10 @@ class RunFinishedError(RunLockedError):
     """The run finished (its ``<csv>.done`` exists) in another process after this command had listed it as to run."""
 
 
+class RecordedSettingsError(ValueError):
+    """Runs in the results folder were made with other settings than their label's now (see :func:`run_settings`)."""
+
+
 @dataclasses.dataclass
 class PreparedRun:
     """The envs and the constructor arguments of a run, before its model exists."""
@@ -89,6 +93,19 @@ def build_run(
     """
     prepared = prepare_run(label, env_id, seed, steps, overrides)
     return prepared.new_model(), prepared.eval_env, prepared.entry
+
+
+def run_settings(label: Label, env_id: str, seed: int, steps: int, overrides: dict[str, Any] | None = None) -> dict[str, str]:
+    """
+    :return: The effective settings of a run (see :func:`prepare_run`) as its ``seed<k>.json`` records them (the
+        run's envs are made to read them, and closed)
+    """
+    prepared = prepare_run(label, env_id, seed, steps, overrides)
+    try:
+        return describe_settings(prepared.settings())
+    finally:
+        prepared.env.close()
+        prepared.eval_env.close()
 
 
 @contextlib.contextmanager

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import dataclasses
+import json
 import multiprocessing
 import os
 import signal
@@ -19,7 +20,7 @@ from typing import Any
 import torch as th
 
 from sb3_diffrep.benchmark.profiles import Label
-from sb3_diffrep.benchmark.runner import RunFinishedError, RunLockedError, run_one
+from sb3_diffrep.benchmark.runner import RecordedSettingsError, RunFinishedError, RunLockedError, run_one, run_settings
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
@@ -57,6 +58,21 @@ class RunTask:
 
     def __str__(self) -> str:
         return f"{self.env_id} {self.name} seed {self.seed} ({self.steps} steps)"
+
+    def recorded_differences(self) -> dict[str, tuple[str | None, str | None]]:
+        """
+        :return: What the run's ``seed<k>.json`` (finished or not) records differently from what the task would run
+            now: setting (or ``steps``) → (recorded, now); empty when there is no JSON or nothing differs
+        """
+        json_path = self.csv_path.with_suffix(".json")
+        if not json_path.exists():
+            return {}
+        recorded = json.loads(json_path.read_text())
+        then = {**recorded.get("settings", {}), "steps": str(recorded.get("steps"))}
+        now = {**run_settings(self.label, self.env_id, self.seed, self.steps, self.overrides), "steps": str(self.steps)}
+        return {
+            key: (then.get(key), now.get(key)) for key in sorted(then.keys() | now.keys()) if then.get(key) != now.get(key)
+        }
 
     def run(self) -> float:
         """:return: Seconds the run took (from its checkpoint, if it resumed)"""
@@ -133,6 +149,26 @@ def _run_in_processes(todo: list[RunTask], jobs: int, threads: int) -> Iterator[
             yield task, status, value
 
 
+def check_recorded_settings(tasks: list[RunTask]) -> None:
+    """
+    Refuse results made with other settings than the tasks' (a label whose entry or overrides changed since its runs
+    were made): a finished run would be counted as the new label's, an unfinished one would resume the old settings.
+
+    :raises RecordedSettingsError: Naming every such run and what differs
+    """
+    stale = [(task, differences) for task in tasks if (differences := task.recorded_differences())]
+    if stale:
+        lines = [
+            f"{task.csv_path.parent / task.csv_path.stem}: "
+            + "; ".join(f"{key} {then!r} recorded, {now!r} now" for key, (then, now) in differences.items())
+            for task, differences in stale
+        ]
+        raise RecordedSettingsError(
+            f"{len(stale)} run(s) in the results folder were made with other settings than their label's now; move "
+            "them to a label of their own (or delete them) and run again:\n" + "\n".join(lines)
+        )
+
+
 def run_tasks(tasks: list[RunTask], jobs: int = 1, threads: int = 1) -> list[str]:
     """
     Run the unfinished tasks (finished ones are skipped; a task with a checkpoint resumes from it).
@@ -142,7 +178,10 @@ def run_tasks(tasks: list[RunTask], jobs: int = 1, threads: int = 1) -> list[str
     :param threads: torch threads of each worker process
     :return: One line per run that failed or is being run by another process (exceptions are reported, not raised;
         ``KeyboardInterrupt`` and other ``BaseException`` stop everything)
+    :raises RecordedSettingsError: Before running anything, if runs on record differ from their tasks
+        (:func:`check_recorded_settings`)
     """
+    check_recorded_settings(tasks)
     todo = [task for task in tasks if not task.done]
     print(f"{len(tasks) - len(todo)} of {len(tasks)} runs already finished; {len(todo)} to run with {jobs} job(s)", flush=True)
     problems: list[str] = []

@@ -26,7 +26,11 @@ from sb3_diffrep.common.policies import (
 from sb3_diffrep.common.rff import PreNormRFFHead
 from sb3_diffrep.common.validation import check_action_space, check_arch, check_bool, check_positive_int
 
-__all__ = ["DiffRepCrossQCritic", "DiffRepCrossQPolicy", "MlpPolicy", "check_observation_space"]
+__all__ = ["DEFAULT_NET_ARCH", "DiffRepCrossQCritic", "DiffRepCrossQPolicy", "MlpPolicy", "check_observation_space"]
+
+#: The actor's and the Q heads' hidden widths when ``net_arch`` is not given: CrossQ's default (its policy sets it the
+#: same way), the Q heads' widths counted after the RFF layer.
+DEFAULT_NET_ARCH: dict[str, list[int]] = {"pi": [256, 256], "qf": [1024, 1024]}
 
 
 def check_observation_space(observation_space: spaces.Space) -> spaces.Space:
@@ -230,7 +234,7 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
             )
         self.psi_batch_norm = check_bool("policy_kwargs['psi_batch_norm']", psi_batch_norm)
         if net_arch is None:
-            net_arch = {"pi": [256, 256], "qf": [1024, 1024]}  # CrossQ's default (its policy sets it the same way)
+            net_arch = {key: list(widths) for key, widths in DEFAULT_NET_ARCH.items()}
         actor_arch, critic_arch = get_actor_critic_arch(net_arch)
         self.critic_net_arch = check_arch(
             "policy_kwargs['critic_net_arch']", critic_arch if critic_net_arch is None else critic_net_arch, False
