@@ -18,6 +18,7 @@ from sb3_diffrep.benchmark.runner import prepare_run
 from sb3_diffrep.checkpoint import ResumableCheckpointCallback, load_checkpoint
 from sb3_diffrep.common.rff import PreNormRFFHead
 from sb3_diffrep.diffrep_crossq import DiffRepCrossQPolicy
+from sb3_diffrep.diffrep_crossq.policies import DEFAULT_NET_ARCH
 from sb3_diffrep.zoo import main as zoo_main
 from sb3_diffrep.zoo import shipped_config_path, with_default_config
 from tests.helpers import flatten, tiny_kwargs
@@ -330,7 +331,8 @@ def test_benchmark_entry_and_standard_label():
         assert profile.budget(name, "Ant-v5") == 20_000
         kwargs = prepare_run(profile.labels[name], "Hopper-v5", 0, 20_000).kwargs
         assert kwargs["representation_pretrain_steps"] == 5000 and kwargs.get("representation_interval", 1) == interval
-        assert "net_arch" not in kwargs["policy_kwargs"] and kwargs["policy_kwargs"].get("rff_dim") == rff_dim
+        # the class-default widths named explicitly, as the runs on record have them
+        assert kwargs["policy_kwargs"]["net_arch"] == DEFAULT_NET_ARCH and kwargs["policy_kwargs"].get("rff_dim") == rff_dim
 
 
 class _NanRewardWrapper(gym.Wrapper):

@@ -86,5 +86,9 @@ class RunInfo:
         self._write()
 
     def _write(self) -> None:
+        # Written aside and renamed over the old file: another command reading it (its settings check) never sees
+        # half a file.
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.path.write_text(json.dumps(self.data, indent=2, sort_keys=True) + "\n")
+        partial = self.path.with_name(self.path.name + ".partial")
+        partial.write_text(json.dumps(self.data, indent=2, sort_keys=True) + "\n")
+        partial.replace(self.path)
