@@ -96,9 +96,12 @@ def test_labelled_diffrep_runs_share_the_summary(tmp_path):
     with pytest.raises(SystemExit, match=r"bilinear/seed0: oops None recorded, '1' now"):  # other settings: refused
         main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common])
     main(["--algos", "sac", "--baseline-suffix", "_temp", "--baseline-kwargs", "dict(ent_coef='auto_0.1')", *common])
+    main(["--algos", "sac", *common[:1], "InvertedPendulum-v5", *common[2:]])  # another env: Pendulum's section stays
     summary = (tmp_path / "summary.md").read_text()
+    inverted_pendulum, pendulum = summary.split("## Pendulum-v1")  # in alphabetical order (no profile)
     for label in ("diffrep_sac", "sac", "bilinear", "sac_temp"):
-        assert f"| {label} | 1 |" in summary
+        assert f"| {label} | 1 |" in pendulum
+    assert "| sac | 1 |" in inverted_pendulum and "bilinear" not in inverted_pendulum
     with pytest.raises(SystemExit):
         main(["--algos", "diffrep_sac", "sac", "--diffrep-name", "sac", *common])
 

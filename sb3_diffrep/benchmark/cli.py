@@ -18,7 +18,8 @@ applies to every algorithm.
 
 Outputs under ``--out``: ``runs/<env>/<algo>/seed<k>.csv`` (step, eval return mean/std, wall time, env steps/s,
 peak memory, success rate), ``curves_<env>.png`` (mean ± std over seeds, against env steps),
-``curves_<env>_wallclock.png`` (against wall-clock time) and ``summary.md`` (see :mod:`~sb3_diffrep.benchmark.summary`).
+``curves_<env>_wallclock.png`` (against wall-clock time) and ``summary.md`` (see :mod:`~sb3_diffrep.benchmark.summary`;
+every env and label with runs in the folder, so a command on a subset keeps the others' sections).
 Each run also writes ``seed<k>.json`` (the commit it ran on, versions, effective settings). Runs that finished are
 skipped when the command is run again; a run that was interrupted (even by ``kill -9``) continues from its last
 checkpoint (every ``--checkpoint-freq`` env steps, in ``--checkpoint-dir``) and writes the same evaluations as an
@@ -42,7 +43,7 @@ from sb3_diffrep.benchmark.config import evaluate_kwargs
 from sb3_diffrep.benchmark.profiles import AD_HOC_PROFILE, PROFILES, Label, Profile
 from sb3_diffrep.benchmark.runner import RecordedSettingsError
 from sb3_diffrep.benchmark.scheduler import RunTask, run_tasks
-from sb3_diffrep.benchmark.summary import summarize
+from sb3_diffrep.benchmark.summary import envs_on_record, summarize
 from sb3_diffrep.benchmark.throughput import throughput
 
 #: Budget of an env that is not in the profile, when ``--steps`` is not given.
@@ -197,7 +198,10 @@ def main(argv: list[str] | None = None) -> None:
         problems = run_tasks(tasks, jobs=args.jobs, threads=args.threads or 1)
     except RecordedSettingsError as error:
         raise SystemExit(str(error)) from None
-    envs = list(dict.fromkeys(task.env_id for task in tasks))
-    print(summarize(Path(args.out), envs, list(labels), args.window or profile.window))
+    # Every env and label on record in the folder, the profile's in its order: a command on a subset keeps the rest.
+    envs = envs_on_record(Path(args.out), [task.env_id for task in tasks], list(profile.envs))
+    print(
+        summarize(Path(args.out), envs, list(dict.fromkeys([*(profile.labels or {}), *labels])), args.window or profile.window)
+    )
     if problems:
         raise SystemExit(f"{len(problems)} run(s) did not finish:\n" + "\n".join(problems))
