@@ -92,7 +92,10 @@ def test_labelled_diffrep_runs_share_the_summary(tmp_path):
     common += ["--window", "150", "--out", str(tmp_path), "--threads", "1"]
     main(["--algos", "diffrep_sac", "sac", *common])
     main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", *common])
+    bilinear_csv = tmp_path / "runs" / "Pendulum-v1" / "bilinear" / "seed0.csv"
+    before = bilinear_csv.read_text()
     main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", *common])  # skipped: done
+    assert bilinear_csv.read_text() == before
     with pytest.raises(SystemExit, match=r"bilinear/seed0: oops None recorded, '1' now"):  # other settings: refused
         main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common])
     main(["--algos", "sac", "--baseline-suffix", "_temp", "--baseline-kwargs", "dict(ent_coef='auto_0.1')", *common])

@@ -158,3 +158,18 @@ def test_runs_on_record_with_other_settings_are_refused(tmp_path):
     assert evaluations(tmp_path, "sac") == before
     main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])  # same settings: runs
     assert (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.done").exists()
+
+
+def test_unreadable_or_settingless_json_on_record_is_refused(tmp_path):
+    from sb3_diffrep.benchmark.runner import RecordedSettingsError
+    from sb3_diffrep.benchmark.scheduler import RunTask, check_recorded_settings
+
+    task = RunTask("sac", Label("sac"), "Pendulum-v1", 0, 200, 100, 2, tmp_path, tmp_path / "checkpoints", 0)
+    check_recorded_settings([task])  # nothing on record: nothing to refuse
+    json_path = task.csv_path.with_suffix(".json")
+    json_path.parent.mkdir(parents=True)
+    for text, problem in [('{"label": "sac", "sett', "unreadable"), ('{"label": "sac", "steps": 200}', "not recorded")]:
+        json_path.write_text(text)
+        assert task.recorded_differences() == {"settings": (problem, "the label's")}
+        with pytest.raises(RecordedSettingsError, match=f"sac/seed0: settings '{problem}' recorded"):
+            check_recorded_settings([task])

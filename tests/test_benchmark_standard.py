@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from sb3_diffrep.benchmark import CSV_FIELDS, PROFILES, summarize
 from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
 from sb3_diffrep.benchmark.cli import build_parser, plan_tasks, select_labels
 from sb3_diffrep.benchmark.runner import prepare_run
+from sb3_diffrep.benchmark.scheduler import check_recorded_settings
 from sb3_diffrep.benchmark.stats import area_under_curve
 from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS, DiffRepSAC
 
@@ -24,6 +26,20 @@ def standard_tasks(*extra):
     args = parser.parse_args(["--profile", "standard", *extra])
     profile = PROFILES["standard"]
     return plan_tasks(args, profile, select_labels(args, profile, parser))
+
+
+def test_committed_runs_match_their_labels():
+    # every run on record in docs/results was made with its label's settings of today (runs moved between labels
+    # included); a label changed without moving its runs fails here, naming them
+    results = Path(__file__).parents[1] / "docs" / "results"
+    tasks = standard_tasks("--out", str(results / "standard"))
+    check_recorded_settings(tasks)
+    assert sum(task.csv_path.with_suffix(".json").exists() for task in tasks) >= 56
+    parser = build_parser()
+    args = parser.parse_args(["--profile", "quick", "--out", str(results / "quick")])
+    quick = plan_tasks(args, PROFILES["quick"], select_labels(args, PROFILES["quick"], parser))
+    check_recorded_settings(quick)
+    assert sum(task.done for task in quick) >= 12
 
 
 def test_standard_profile_runs_and_budgets():

@@ -67,6 +67,8 @@ class RunInfo:
         self.path = path
         previous = json.loads(path.read_text()) if path.exists() else {"sessions": list(sessions or [])}
         self.data: dict[str, Any] = {**info, "sessions": previous.get("sessions", []), "finished": False}
+        if "relabelled" in previous:  # the run was moved to another label's folder (with the same settings)
+            self.data["relabelled"] = previous["relabelled"]
 
     @property
     def sessions(self) -> list[dict[str, Any]]:

@@ -97,7 +97,12 @@ def build_run(
 
 def run_settings(label: Label, env_id: str, seed: int, steps: int, overrides: dict[str, Any] | None = None) -> dict[str, str]:
     """
-    :return: The effective settings of a run (see :func:`prepare_run`) as its ``seed<k>.json`` records them (the
+    :param label: What the run trains
+    :param env_id: Gymnasium id
+    :param seed: Seed of training
+    :param steps: Env steps
+    :param overrides: Constructor arguments over the label's
+    :return: The effective settings of the run (see :func:`prepare_run`) as its ``seed<k>.json`` records them (the
         run's envs are made to read them, and closed)
     """
     prepared = prepare_run(label, env_id, seed, steps, overrides)

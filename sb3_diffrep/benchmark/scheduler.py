@@ -62,13 +62,19 @@ class RunTask:
     def recorded_differences(self) -> dict[str, tuple[str | None, str | None]]:
         """
         :return: What the run's ``seed<k>.json`` (finished or not) records differently from what the task would run
-            now: setting (or ``steps``) → (recorded, now); empty when there is no JSON or nothing differs
+            now: setting (or ``steps``) → (recorded, now); ``{"settings": ("unreadable" or "not recorded", ...)}`` for
+            a JSON that cannot be read or records no settings; empty when there is no JSON or nothing differs
         """
         json_path = self.csv_path.with_suffix(".json")
         if not json_path.exists():
             return {}
-        recorded = json.loads(json_path.read_text())
-        then = {**recorded.get("settings", {}), "steps": str(recorded.get("steps"))}
+        try:
+            recorded = json.loads(json_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            return {"settings": ("unreadable", "the label's")}
+        if "settings" not in recorded or "steps" not in recorded:
+            return {"settings": ("not recorded", "the label's")}
+        then = {**recorded["settings"], "steps": str(recorded["steps"])}
         now = {**run_settings(self.label, self.env_id, self.seed, self.steps, self.overrides), "steps": str(self.steps)}
         return {
             key: (then.get(key), now.get(key)) for key in sorted(then.keys() | now.keys()) if then.get(key) != now.get(key)
@@ -153,10 +159,20 @@ def check_recorded_settings(tasks: list[RunTask]) -> None:
     """
     Refuse results made with other settings than the tasks' (a label whose entry or overrides changed since its runs
     were made): a finished run would be counted as the new label's, an unfinished one would resume the old settings.
+    A task whose settings cannot be prepared here is named on stderr and left to its run, which reports the error.
 
+    :param tasks: The runs of a command
     :raises RecordedSettingsError: Naming every such run and what differs
     """
-    stale = [(task, differences) for task in tasks if (differences := task.recorded_differences())]
+    stale = []
+    for task in tasks:
+        try:
+            differences = task.recorded_differences()
+        except Exception as error:  # its run reports it (run_tasks reports errors, does not raise them)
+            print(f"{task}: recorded settings not checked ({type(error).__name__}: {error})", file=sys.stderr, flush=True)
+            continue
+        if differences:
+            stale.append((task, differences))
     if stale:
         lines = [
             f"{task.csv_path.parent / task.csv_path.stem}: "

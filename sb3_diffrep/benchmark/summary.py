@@ -28,6 +28,7 @@ and the commits its runs ran on (from the runs' ``seed<k>.json``).
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -190,16 +191,16 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
     return [*lines, "", f"Curves: `curves_{env_id}.png`, `curves_{env_id}_wallclock.png` ({_WALL_CLOCK_NOTE}).", ""]
 
 
-def envs_on_record(out: Path, envs: list[str], order: list[str] = ()) -> list[str]:
+def envs_on_record(out: Path, envs: Sequence[str], order: Sequence[str] = ()) -> list[str]:
     """
     :param out: Results folder
     :param envs: Gymnasium ids that must be reported (those of the runs just made)
     :param order: Gymnasium ids in the order to report them (a profile's); the others follow in alphabetical order
-    :return: ``envs`` and every env with runs under ``<out>/runs/``, so that a command run on some envs rewrites
-        ``summary.md`` with the other envs' sections kept
+    :return: ``envs`` and every env with a finished run under ``<out>/runs/``, so that a command run on some envs
+        rewrites ``summary.md`` with the other envs' sections kept
     """
     runs = out / "runs"
-    found = {path.name for path in runs.iterdir() if path.is_dir()} if runs.is_dir() else set()
+    found = {path.name for path in runs.iterdir() if any(path.glob("*/seed*.done"))} if runs.is_dir() else set()
     wanted = found | set(envs)
     return [env for env in dict.fromkeys([*order, *sorted(wanted)]) if env in wanted]
 
