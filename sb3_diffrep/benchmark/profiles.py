@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import inspect
 from collections.abc import Callable
@@ -112,11 +113,6 @@ def sac_loop_entry(env_id: str) -> dict[str, Any]:
     return {**zoo_entry("sac", env_id), **sac_settings, **REFERENCE_LOOP_2024}
 
 
-def _default_crossq_widths() -> dict[str, list[int]]:
-    """:return: A copy of DiffRepCrossQ's default ``net_arch`` (CrossQ's), for labels that name it"""
-    return {key: list(widths) for key, widths in DEFAULT_NET_ARCH.items()}
-
-
 #: Seeds and evaluation of the CPU-sized profiles.
 _SHORT_PROFILE: dict[str, Any] = dict(seeds=3, eval_freq=2000, eval_episodes=5, window=4000, algos=("diffrep_sac", "sac"))
 
@@ -170,7 +166,7 @@ STANDARD_LABELS: dict[str, Label] = {
     "diffrep_crossq_pretrain5k": Label(
         "diffrep_crossq",
         drop_policy_kwargs=("net_arch",),
-        overrides=dict(representation_pretrain_steps=5000, policy_kwargs=dict(net_arch=_default_crossq_widths())),
+        overrides=dict(representation_pretrain_steps=5000, policy_kwargs=dict(net_arch=copy.deepcopy(DEFAULT_NET_ARCH))),
         description="as diffrep_crossq, ψ pre-trained by 5000 score-matching updates on the warm-up transitions (#15)",
     ),
     "diffrep_crossq_pretrain5k_rff32_int3": Label(
@@ -179,7 +175,7 @@ STANDARD_LABELS: dict[str, Label] = {
         overrides=dict(
             representation_pretrain_steps=5000,
             representation_interval=3,
-            policy_kwargs=dict(net_arch=_default_crossq_widths(), rff_dim=32),
+            policy_kwargs=dict(net_arch=copy.deepcopy(DEFAULT_NET_ARCH), rff_dim=32),
         ),
         description="as diffrep_crossq_pretrain5k with 32 RFF features and ψ updated every 3rd gradient step: CrossQ's "
         "arithmetic per step (docs/perf-notes.md)",

@@ -3,6 +3,7 @@ RFF Q heads on ψ."""
 
 from __future__ import annotations
 
+import copy
 from functools import partial
 from typing import Any
 
@@ -234,7 +235,7 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
             )
         self.psi_batch_norm = check_bool("policy_kwargs['psi_batch_norm']", psi_batch_norm)
         if net_arch is None:
-            net_arch = {key: list(widths) for key, widths in DEFAULT_NET_ARCH.items()}
+            net_arch = copy.deepcopy(DEFAULT_NET_ARCH)
         actor_arch, critic_arch = get_actor_critic_arch(net_arch)
         self.critic_net_arch = check_arch(
             "policy_kwargs['critic_net_arch']", critic_arch if critic_net_arch is None else critic_net_arch, False
