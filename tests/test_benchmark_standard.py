@@ -21,11 +21,15 @@ from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS, DiffRepSAC
 ENVS = ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5"]
 
 
-def standard_tasks(*extra):
+def profile_tasks(name, *extra):
     parser = build_parser()
-    args = parser.parse_args(["--profile", "standard", *extra])
-    profile = PROFILES["standard"]
+    args = parser.parse_args(["--profile", name, *extra])
+    profile = PROFILES[name]
     return plan_tasks(args, profile, select_labels(args, profile, parser))
+
+
+def standard_tasks(*extra):
+    return profile_tasks("standard", *extra)
 
 
 def test_committed_runs_match_their_labels():
@@ -35,9 +39,7 @@ def test_committed_runs_match_their_labels():
     tasks = standard_tasks("--out", str(results / "standard"))
     check_recorded_settings(tasks)
     assert sum(task.csv_path.with_suffix(".json").exists() for task in tasks) >= 56
-    parser = build_parser()
-    args = parser.parse_args(["--profile", "quick", "--out", str(results / "quick")])
-    quick = plan_tasks(args, PROFILES["quick"], select_labels(args, PROFILES["quick"], parser))
+    quick = profile_tasks("quick", "--out", str(results / "quick"))
     check_recorded_settings(quick)
     assert sum(task.done for task in quick) >= 12
 
