@@ -173,3 +173,24 @@ def test_unreadable_or_settingless_json_on_record_is_refused(tmp_path):
         assert task.recorded_differences() == {"settings": (problem, "the label's")}
         with pytest.raises(RecordedSettingsError, match=f"sac/seed0: settings '{problem}' recorded"):
             check_recorded_settings([task])
+
+
+def test_run_info_reader_names_the_file_and_orders_seeds(tmp_path):
+    from sb3_diffrep.benchmark.runinfo import RunInfoError, finished_run_infos, read_run_info, recorded_settings
+
+    folder = tmp_path / "runs" / "Pendulum-v1" / "sac"
+    folder.mkdir(parents=True)
+    for seed, finished in [(10, True), (2, True), (0, False), (1, True)]:
+        info = {"seed": seed, "steps": 200, "settings": {"batch_size": "32"}, "finished": finished}
+        (folder / f"seed{seed}.json").write_text(json.dumps(info))
+    (folder / "seed3.json.partial").write_text("{")  # a write in progress is not a run's JSON
+    assert [info["seed"] for info in finished_run_infos(folder)] == [1, 2, 10]
+    assert recorded_settings(read_run_info(folder / "seed2.json")) == {"batch_size": "32", "steps": "200"}
+    with pytest.raises(RunInfoError, match="seed2.json: records no settings"):
+        recorded_settings({"steps": 200}, folder / "seed2.json")
+    for text, problem in [("[1, 2]", "a JSON list, not an object"), ('{"seed": 3', "Expecting")]:
+        (folder / "seed3.json").write_text(text)
+        with pytest.raises(RunInfoError, match=f"sac/seed3.json: unreadable \\({problem}"):
+            read_run_info(folder / "seed3.json")
+        with pytest.raises(RunInfoError, match="seed3.json"):
+            finished_run_infos(folder)

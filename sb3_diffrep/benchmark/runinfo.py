@@ -45,6 +45,53 @@ def _versions() -> dict[str, str | None]:
     return versions
 
 
+class RunInfoError(ValueError):
+    """A ``seed<k>.json`` that cannot be read (not UTF-8 JSON, not an object) or lacks what a run records."""
+
+
+def read_run_info(path: Path) -> dict[str, Any]:
+    """
+    :param path: A run's ``seed<k>.json``
+    :return: Its content
+    :raises RunInfoError: If it is not a UTF-8 JSON object (the message names the file)
+    """
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise RunInfoError(f"{path}: unreadable ({error})") from error
+    if not isinstance(info, dict):
+        raise RunInfoError(f"{path}: unreadable (a JSON {type(info).__name__}, not an object)")
+    return info
+
+
+def recorded_settings(info: dict[str, Any], path: Path | str = "seed<k>.json") -> dict[str, str]:
+    """
+    :param info: A run's ``seed<k>.json`` (:func:`read_run_info`)
+    :param path: Its file, for the error message
+    :return: The effective settings the run recorded (:func:`describe_settings`) and its env steps under ``"steps"``:
+        what a run with the same label, env and seed must match to continue or count with it
+    :raises RunInfoError: If the JSON records no settings or no steps
+    """
+    if not isinstance(info.get("settings"), dict) or "steps" not in info:
+        raise RunInfoError(f"{path}: records no settings or no steps")
+    return {**info["settings"], "steps": str(info["steps"])}
+
+
+def finished_run_infos(folder: Path) -> list[dict[str, Any]]:
+    """
+    :param folder: A label's run folder (``<out>/runs/<env>/<label>``)
+    :return: The ``seed<k>.json`` of its finished runs, in seed order
+    :raises RunInfoError: If one of its JSON files cannot be read
+    """
+    infos = [read_run_info(path) for path in sorted(folder.glob("seed*.json"), key=_seed_order)]
+    return [info for info in infos if info.get("finished")]
+
+
+def _seed_order(path: Path) -> tuple[int, str]:
+    digits = path.stem.removeprefix("seed")
+    return (int(digits), path.name) if digits.isdigit() else (-1, path.name)
+
+
 def describe_settings(settings: dict[str, Any]) -> dict[str, str]:
     """:return: The settings as strings (``repr``), for the JSON and the summary"""
     return {key: value if isinstance(value, str) else repr(value) for key, value in sorted(settings.items())}
@@ -65,7 +112,7 @@ class RunInfo:
 
     def __init__(self, path: Path, info: dict[str, Any], sessions: list[dict[str, Any]] | None = None) -> None:
         self.path = path
-        previous = json.loads(path.read_text()) if path.exists() else {"sessions": list(sessions or [])}
+        previous = read_run_info(path) if path.exists() else {"sessions": list(sessions or [])}
         self.data: dict[str, Any] = {**info, "sessions": previous.get("sessions", []), "finished": False}
         if "relabelled" in previous:  # the run was moved to another label's folder (with the same settings)
             self.data["relabelled"] = previous["relabelled"]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import dataclasses
-import json
 import multiprocessing
 import os
 import signal
@@ -20,6 +19,7 @@ from typing import Any
 import torch as th
 
 from sb3_diffrep.benchmark.profiles import Label
+from sb3_diffrep.benchmark.runinfo import RunInfoError, read_run_info, recorded_settings
 from sb3_diffrep.benchmark.runner import RecordedSettingsError, RunFinishedError, RunLockedError, run_one, run_settings
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -69,12 +69,13 @@ class RunTask:
         if not json_path.exists():
             return {}
         try:
-            recorded = json.loads(json_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
+            info = read_run_info(json_path)
+        except RunInfoError:
             return {"settings": ("unreadable", "the label's")}
-        if "settings" not in recorded or "steps" not in recorded:
+        try:
+            then = recorded_settings(info, json_path)
+        except RunInfoError:
             return {"settings": ("not recorded", "the label's")}
-        then = {**recorded["settings"], "steps": str(recorded["steps"])}
         now = {**run_settings(self.label, self.env_id, self.seed, self.steps, self.overrides), "steps": str(self.steps)}
         return {
             key: (then.get(key), now.get(key)) for key in sorted(then.keys() | now.keys()) if then.get(key) != now.get(key)

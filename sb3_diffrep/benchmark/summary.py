@@ -27,7 +27,6 @@ and the commits its runs ran on (from the runs' ``seed<k>.json``).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from sb3_diffrep.benchmark.recorder import load_runs
+from sb3_diffrep.benchmark.runinfo import finished_run_infos
 from sb3_diffrep.benchmark.stats import area_under_curve, interquartile_mean, interquartile_mean_ci, steps_to_reach
 
 _TABLE_HEADER = [
@@ -83,12 +83,6 @@ def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
         cells = [f"{m:.2f} ± {s:.2f}" for m, s in zip(mean, std, strict=True)] + ["–"] * (len(steps) - len(mean))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return ["", *lines]
-
-
-def _finished_infos(out: Path, env_id: str, label: str) -> list[dict[str, Any]]:
-    """:return: The ``seed<k>.json`` of the label's finished runs, in seed order"""
-    infos = [json.loads(path.read_text()) for path in sorted((out / "runs" / env_id / label).glob("seed*.json"))]
-    return [info for info in infos if info.get("finished")]
 
 
 def _warmup(infos: list[dict[str, Any]]) -> int:
@@ -170,7 +164,7 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
     sac_final = None
     if "sac" in runs_by_label:
         sac_final = float(interquartile_mean(np.array([run["eval_return_mean"][-1] for run in runs_by_label["sac"]])))
-    infos_by_label = {label: _finished_infos(out, env_id, label) for label in runs_by_label}
+    infos_by_label = {label: finished_run_infos(out / "runs" / env_id / label) for label in runs_by_label}
     lines = [f"## {env_id}", "", *_TABLE_HEADER]
     lines += [
         _row(label, runs, window, sac_final, speeds, _warmup(infos_by_label[label])) for label, runs in runs_by_label.items()
