@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -186,11 +187,84 @@ def test_run_info_reader_names_the_file_and_orders_seeds(tmp_path):
     (folder / "seed3.json.partial").write_text("{")  # a write in progress is not a run's JSON
     assert [info["seed"] for info in finished_run_infos(folder)] == [1, 2, 10]
     assert recorded_settings(read_run_info(folder / "seed2.json")) == {"batch_size": "32", "steps": "200"}
-    with pytest.raises(RunInfoError, match="seed2.json: records no settings"):
+    with pytest.raises(RunInfoError, match=r"seed2\.json: records no settings"):
         recorded_settings({"steps": 200}, folder / "seed2.json")
     for text, problem in [("[1, 2]", "a JSON list, not an object"), ('{"seed": 3', "Expecting")]:
         (folder / "seed3.json").write_text(text)
-        with pytest.raises(RunInfoError, match=f"sac/seed3.json: unreadable \\({problem}"):
+        with pytest.raises(RunInfoError, match=rf"sac/seed3\.json: unreadable \({problem}"):
             read_run_info(folder / "seed3.json")
-        with pytest.raises(RunInfoError, match="seed3.json"):
+        with pytest.raises(RunInfoError, match=r"seed3\.json"):
             finished_run_infos(folder)
+
+
+def test_relabel_moves_runs_and_an_unfinished_run_resumes_under_the_new_label(tmp_path, monkeypatch, capsys):
+    from sb3_diffrep.benchmark.runner import run_lock
+
+    tiny = ["--algos", "sac", "--baseline-kwargs", TINY_BASELINE, "--seeds", "2"]
+    main([*arguments(tmp_path / "ref", 300, 0), *tiny])
+    save_checkpoint = resume_module.save_checkpoint
+
+    def save_then_stop(model, path):
+        written = save_checkpoint(model, path)
+        if path.parent.name == "seed1" and model.num_timesteps == 200:
+            raise Interrupted
+        return written
+
+    monkeypatch.setattr(resume_module, "save_checkpoint", save_then_stop)
+    out = tmp_path / "out"
+    with pytest.raises(Interrupted):  # seed 0 finishes, seed 1 stops after its checkpoint at 200
+        main([*arguments(out, 300, 100), *tiny])
+    monkeypatch.undo()
+    runs, checkpoints = out / "runs" / "Pendulum-v1", out / "checkpoints" / "Pendulum-v1"
+    relabel = ["--out", str(out), "--envs", "Pendulum-v1", "--relabel", "sac", "sac_tiny"]
+    with pytest.raises(SystemExit, match="--why: say why"):
+        main(relabel)
+    with pytest.raises(SystemExit):
+        main(["--out", str(out), "--relabel", "sac", "sac_tiny", "--why", "tiny"])
+    assert "--relabel moves the runs of --envs: give them" in capsys.readouterr().err
+    with run_lock(checkpoints / "sac" / "seed1.lock"), pytest.raises(SystemExit, match="another process; nothing moved"):
+        main([*relabel, "--why", "tiny networks"])
+    assert (runs / "sac" / "seed0.done").exists() and not (runs / "sac_tiny").exists()
+
+    main([*relabel, "--why", "tiny networks"])
+    assert not (runs / "sac").exists() and not (checkpoints / "sac" / "seed1").exists()
+    assert sorted(path.name for path in (runs / "sac_tiny").iterdir()) == [
+        "seed0.csv", "seed0.done", "seed0.json", "seed1.csv", "seed1.json"
+    ]  # fmt: skip
+    assert (checkpoints / "sac_tiny" / "seed1" / "step_200.ckpt").exists()
+    for seed in (0, 1):
+        info = json.loads((runs / "sac_tiny" / f"seed{seed}.json").read_text())
+        assert info["label"] == "sac_tiny" and info["relabelled"] == [
+            {"from": "sac", "to": "sac_tiny", "why": "tiny networks"}
+        ]
+    assert "sac_tiny" in (out / "summary.md").read_text()
+    (runs / "other").mkdir()
+    (runs / "other" / "seed1.csv").write_text("another label's run\n")
+    with pytest.raises(SystemExit, match=r"already has runs of the same seeds; nothing moved: .*other/seed1\.csv"):
+        main([*relabel[:-2], "sac_tiny", "other", "--why", "test"])
+    assert (runs / "sac_tiny" / "seed0.done").exists()
+
+    # the same settings under the new name: seed 0 counts as finished, seed 1 resumes from its moved checkpoint
+    main([*arguments(out, 300, 100), *tiny, "--baseline-suffix", "_tiny"])
+    for seed in (0, 1):
+        assert evaluations(out, "sac_tiny", seed) == evaluations(tmp_path / "ref", "sac", seed)
+    info = json.loads((runs / "sac_tiny" / "seed1.json").read_text())
+    assert info["finished"] and [s["from_step"] for s in info["sessions"]] == [0, 200] and len(info["relabelled"]) == 1
+
+
+@pytest.mark.parametrize(
+    "source, target, problem",
+    [
+        ("sac", "sac", "the same label"),
+        ("sac", "../sac", "not a folder name"),
+        ("crossq", "crossq_old", "no runs of 'crossq'"),
+    ],
+)
+def test_relabel_refuses_what_it_cannot_move(tmp_path, source, target, problem):
+    from sb3_diffrep.benchmark.relabel import RelabelError, relabel_runs
+
+    (tmp_path / "runs" / "Pendulum-v1" / "sac").mkdir(parents=True)
+    (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv").write_text("step\n")
+    with pytest.raises(RelabelError, match=re.escape(problem)):
+        relabel_runs(tmp_path, "Pendulum-v1", source, target, "why")
+    assert (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv").exists()

@@ -11,6 +11,7 @@ One concern per module:
 * :mod:`~sb3_diffrep.benchmark.resume`: mid-run checkpoints (model, buffer, RNGs, both envs, the recorder);
 * :mod:`~sb3_diffrep.benchmark.runinfo`: each run's ``seed<k>.json`` (commits, versions, settings);
 * :mod:`~sb3_diffrep.benchmark.runner`: one (label, env, seed) run, resumed from its checkpoint if it has one;
+* :mod:`~sb3_diffrep.benchmark.relabel`: moving a label's runs to another label;
 * :mod:`~sb3_diffrep.benchmark.scheduler`: the runs of a command, in this process or ``--jobs`` worker processes;
 * :mod:`~sb3_diffrep.benchmark.stats`: statistics over seeds;
 * :mod:`~sb3_diffrep.benchmark.summary`: the markdown summary and the plots;

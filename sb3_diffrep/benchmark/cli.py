@@ -27,6 +27,9 @@ uninterrupted run. ``--jobs N`` runs N runs at a time in worker processes (one t
 For short budgets the warm-up (``learning_starts``) of every algorithm is capped at a quarter of the run.
 
     python -m sb3_diffrep.benchmark --profile standard --jobs 2 --out docs/results/standard   # MuJoCo suite, CrossQ
+
+When a label's meaning changes, ``--relabel FROM TO --envs ... --why ...`` moves its runs to a label of their own
+(:mod:`~sb3_diffrep.benchmark.relabel`); a command refuses runs on record made with other settings than their label's.
 """
 
 from __future__ import annotations
@@ -41,7 +44,8 @@ import torch as th
 from sb3_diffrep.benchmark.algorithms import ALGORITHMS
 from sb3_diffrep.benchmark.config import evaluate_kwargs
 from sb3_diffrep.benchmark.profiles import AD_HOC_PROFILE, PROFILES, Label, Profile
-from sb3_diffrep.benchmark.runner import RecordedSettingsError
+from sb3_diffrep.benchmark.relabel import RelabelError, relabel_runs
+from sb3_diffrep.benchmark.runner import RecordedSettingsError, RunLockedError
 from sb3_diffrep.benchmark.scheduler import RunTask, run_tasks
 from sb3_diffrep.benchmark.summary import envs_on_record, summarize
 from sb3_diffrep.benchmark.throughput import throughput
@@ -97,6 +101,14 @@ def build_parser() -> argparse.ArgumentParser:
         "\"dict(ent_coef='auto_0.1', target_update_interval=2, learning_starts=25000)\"",
     )
     parser.add_argument("--baseline-suffix", default="", help="appended to the baselines' labels (e.g. _loop2024)")
+    parser.add_argument(
+        "--relabel",
+        nargs=2,
+        metavar=("FROM", "TO"),
+        help="move the runs of label FROM on --envs to label TO (results and checkpoints; each seed<k>.json records "
+        "the move and --why), then rewrite the summary; nothing runs",
+    )
+    parser.add_argument("--why", default="", help="with --relabel: why the runs move (recorded in each seed<k>.json)")
     return parser
 
 
@@ -165,6 +177,30 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
     return tasks
 
 
+def relabel(args: argparse.Namespace, profile: Profile, parser: argparse.ArgumentParser) -> None:
+    """
+    ``--relabel FROM TO --envs ... --why ...``: move the runs (:func:`~sb3_diffrep.benchmark.relabel.relabel_runs`),
+    every env's before any summary, then rewrite ``summary.md`` with every env on record.
+
+    :raises SystemExit: If ``--envs`` is missing or the runs cannot be moved (naming why; on an env that fails, nothing
+        has moved; the envs before it have)
+    """
+    if not args.envs:
+        parser.error("--relabel moves the runs of --envs: give them")
+    out = Path(args.out)
+    checkpoint_root = Path(args.checkpoint_dir) if args.checkpoint_dir else None
+    for env_id in args.envs:
+        try:
+            moved = relabel_runs(out, env_id, *args.relabel, args.why, checkpoint_root)
+        except (RelabelError, RunLockedError) as error:
+            raise SystemExit(f"{env_id}: {error}") from None
+        print("\n".join(moved))
+    summarize(
+        out, envs_on_record(out, [], list(profile.envs)), list(profile.labels or profile.algos), args.window or profile.window
+    )
+    print(f"rewrote {out / 'summary.md'}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """
     ``python -m sb3_diffrep.benchmark [options]`` (see the module docstring).
@@ -190,6 +226,9 @@ def main(argv: list[str] | None = None) -> None:
         print(throughput(algos, envs, steps, args.warmup, args.rounds, evaluate_kwargs(args.diffrep_kwargs), compare))
         return
     profile = PROFILES[args.profile] if args.profile else AD_HOC_PROFILE
+    if args.relabel:
+        relabel(args, profile, parser)
+        return
     if not (args.envs or profile.envs):
         parser.error("give --envs or --profile")
     labels = select_labels(args, profile, parser)

@@ -64,6 +64,20 @@ def read_run_info(path: Path) -> dict[str, Any]:
     return info
 
 
+def write_run_info(path: Path, info: dict[str, Any]) -> None:
+    """
+    Write a run's ``seed<k>.json``: aside, then renamed over the old file, so that another command reading it (its
+    settings check, a summary) never sees half a file.
+
+    :param path: The JSON file (its folder is created)
+    :param info: Its content
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(info, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    partial.replace(path)
+
+
 def recorded_settings(info: dict[str, Any], path: Path | str = "seed<k>.json") -> dict[str, str]:
     """
     :param info: A run's ``seed<k>.json`` (:func:`read_run_info`)
@@ -135,9 +149,4 @@ class RunInfo:
         self._write()
 
     def _write(self) -> None:
-        # Written aside and renamed over the old file: another command reading it (its settings check) never sees
-        # half a file.
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        partial = self.path.with_name(self.path.name + ".partial")
-        partial.write_text(json.dumps(self.data, indent=2, sort_keys=True) + "\n")
-        partial.replace(self.path)
+        write_run_info(self.path, self.data)

@@ -114,7 +114,7 @@ def run_settings(label: Label, env_id: str, seed: int, steps: int, overrides: di
 
 
 @contextlib.contextmanager
-def _run_lock(path: Path) -> Iterator[None]:
+def run_lock(path: Path) -> Iterator[None]:
     """Hold an exclusive lock on the file ``path`` (released by the OS if the process dies)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w") as handle:
@@ -159,7 +159,7 @@ def run_one(
     """
     label = algo if isinstance(algo, Label) else Label(algo)
     # The lock lives with the checkpoints (out of the results); without them, next to the CSV.
-    with _run_lock(checkpoint_dir.with_suffix(".lock") if checkpoint_dir is not None else csv_path.with_suffix(".lock")):
+    with run_lock(checkpoint_dir.with_suffix(".lock") if checkpoint_dir is not None else csv_path.with_suffix(".lock")):
         if csv_path.with_suffix(".done").exists():
             raise RunFinishedError(f"{csv_path}: finished by another process")
         prepared = prepare_run(label, env_id, seed, steps, overrides)
