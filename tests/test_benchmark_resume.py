@@ -216,40 +216,63 @@ def test_relabel_moves_runs_and_an_unfinished_run_resumes_under_the_new_label(tm
         main([*arguments(out, 300, 100), *tiny])
     monkeypatch.undo()
     runs, checkpoints = out / "runs" / "Pendulum-v1", out / "checkpoints" / "Pendulum-v1"
+    before = sorted(str(path.relative_to(out)) for path in out.rglob("seed*") if ".lock" not in path.name)
     relabel = ["--out", str(out), "--envs", "Pendulum-v1", "--relabel", "sac", "sac_tiny"]
-    with pytest.raises(SystemExit, match="--why: say why"):
-        main(relabel)
-    with pytest.raises(SystemExit):
-        main(["--out", str(out), "--relabel", "sac", "sac_tiny", "--why", "tiny"])
-    assert "--relabel moves the runs of --envs: give them" in capsys.readouterr().err
-    with run_lock(checkpoints / "sac" / "seed1.lock"), pytest.raises(SystemExit, match="another process; nothing moved"):
+    for arguments_, error in [
+        (relabel, "--why: say why"),
+        ([*relabel, "--why", "x", "--seeds", "1"], "--seeds do not apply"),
+        (["--out", str(out), "--relabel", "sac", "sac_tiny", "--why", "tiny"], "give them"),
+    ]:
+        with pytest.raises(SystemExit) as raised:
+            main(arguments_)
+        assert error in str(raised.value) + capsys.readouterr().err
+    for lock in (checkpoints / "sac" / "seed1.lock", checkpoints / "sac_tiny" / "seed0.lock"):  # a run of either label
+        with run_lock(lock), pytest.raises(SystemExit, match="another process; nothing moved"):
+            main([*relabel, "--why", "tiny networks"])
+    (checkpoints / "sac_tiny" / "seed0").mkdir(parents=True)  # the new label has a checkpoint of seed 0
+    with pytest.raises(SystemExit, match=r"already has runs of the same seeds; nothing moved: .*sac_tiny/seed0$"):
         main([*relabel, "--why", "tiny networks"])
-    assert (runs / "sac" / "seed0.done").exists() and not (runs / "sac_tiny").exists()
+    (checkpoints / "sac_tiny" / "seed0").rmdir()
+    (runs / "sac" / "seed1.json").write_text("{")
+    with pytest.raises(SystemExit, match=r"sac/seed1\.json: unreadable .*; nothing moved"):
+        main([*relabel, "--why", "tiny networks"])
+    assert sorted(str(path.relative_to(out)) for path in out.rglob("seed*") if ".lock" not in path.name) == before
+    (runs / "sac" / "seed1.json").unlink()  # an unfinished run's JSON may be gone: its checkpoint names its sessions
 
     main([*relabel, "--why", "tiny networks"])
     assert not (runs / "sac").exists() and not (checkpoints / "sac" / "seed1").exists()
     assert sorted(path.name for path in (runs / "sac_tiny").iterdir()) == [
-        "seed0.csv", "seed0.done", "seed0.json", "seed1.csv", "seed1.json"
-    ]  # fmt: skip
+        "seed0.csv",
+        "seed0.done",
+        "seed0.json",
+        "seed1.csv",
+    ]
     assert (checkpoints / "sac_tiny" / "seed1" / "step_200.ckpt").exists()
-    for seed in (0, 1):
-        info = json.loads((runs / "sac_tiny" / f"seed{seed}.json").read_text())
-        assert info["label"] == "sac_tiny" and info["relabelled"] == [
-            {"from": "sac", "to": "sac_tiny", "why": "tiny networks"}
-        ]
-    assert "sac_tiny" in (out / "summary.md").read_text()
-    (runs / "other").mkdir()
-    (runs / "other" / "seed1.csv").write_text("another label's run\n")
-    with pytest.raises(SystemExit, match=r"already has runs of the same seeds; nothing moved: .*other/seed1\.csv"):
-        main([*relabel[:-2], "sac_tiny", "other", "--why", "test"])
-    assert (runs / "sac_tiny" / "seed0.done").exists()
+    info = json.loads((runs / "sac_tiny" / "seed0.json").read_text())
+    assert info["label"] == "sac_tiny" and info["relabelled"] == [{"from": "sac", "to": "sac_tiny", "why": "tiny networks"}]
+    summary = (out / "summary.md").read_text()
+    assert "| sac_tiny |" in summary and "| sac |" not in summary
 
     # the same settings under the new name: seed 0 counts as finished, seed 1 resumes from its moved checkpoint
     main([*arguments(out, 300, 100), *tiny, "--baseline-suffix", "_tiny"])
     for seed in (0, 1):
         assert evaluations(out, "sac_tiny", seed) == evaluations(tmp_path / "ref", "sac", seed)
     info = json.loads((runs / "sac_tiny" / "seed1.json").read_text())
-    assert info["finished"] and [s["from_step"] for s in info["sessions"]] == [0, 200] and len(info["relabelled"]) == 1
+    assert info["finished"] and [s["from_step"] for s in info["sessions"]] == [0, 200]
+
+
+def test_a_run_started_on_a_json_with_other_settings_refuses_to_write(tmp_path):
+    # run_one checks under its lock too: runs moved into a label's folder after its command checked them
+    from sb3_diffrep.benchmark.runner import RecordedSettingsError
+
+    csv_path = tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv"
+    run = dict(env_id="Pendulum-v1", seed=0, steps=200, eval_freq=100, eval_episodes=2, csv_path=csv_path)
+    run_one(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)), **run)
+    csv_path.with_suffix(".done").unlink()
+    written = {path.name: path.read_bytes() for path in csv_path.parent.iterdir()}
+    with pytest.raises(RecordedSettingsError, match=r"sac/seed0: batch_size '32' recorded, '64' now"):
+        run_one(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=64)), **run)
+    assert {path.name: path.read_bytes() for path in csv_path.parent.iterdir()} == written
 
 
 @pytest.mark.parametrize(
@@ -266,5 +289,5 @@ def test_relabel_refuses_what_it_cannot_move(tmp_path, source, target, problem):
     (tmp_path / "runs" / "Pendulum-v1" / "sac").mkdir(parents=True)
     (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv").write_text("step\n")
     with pytest.raises(RelabelError, match=re.escape(problem)):
-        relabel_runs(tmp_path, "Pendulum-v1", source, target, "why")
+        relabel_runs(tmp_path, ["Pendulum-v1"], source, target, "why", tmp_path / "checkpoints")
     assert (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv").exists()

@@ -151,8 +151,7 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
     :return: The runs: every (env, label, seed) the profile runs (an env given with ``--envs`` that is not in the
         profile runs every label), with the profile's budget of (env, label) unless ``--steps`` is given
     """
-    out = Path(args.out)
-    checkpoint_root = Path(args.checkpoint_dir) if args.checkpoint_dir else out / "checkpoints"
+    out, checkpoints = Path(args.out), checkpoint_root(args)
     tasks = []
     for env_id in args.envs or list(profile.envs):
         for name, label in labels.items():
@@ -170,7 +169,7 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
                         args.eval_freq or profile.eval_freq,
                         args.eval_episodes or profile.eval_episodes,
                         out,
-                        checkpoint_root,
+                        checkpoints,
                         args.checkpoint_freq,
                     )
                 )
@@ -179,26 +178,33 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
 
 def relabel(args: argparse.Namespace, profile: Profile, parser: argparse.ArgumentParser) -> None:
     """
-    ``--relabel FROM TO --envs ... --why ...``: move the runs (:func:`~sb3_diffrep.benchmark.relabel.relabel_runs`),
-    every env's before any summary, then rewrite ``summary.md`` with every env on record.
+    ``--relabel FROM TO --envs ... --why ...``: move the runs of every env
+    (:func:`~sb3_diffrep.benchmark.relabel.relabel_runs`: all or none), then rewrite ``summary.md`` with every env on
+    record.
 
-    :raises SystemExit: If ``--envs`` is missing or the runs cannot be moved (naming why; on an env that fails, nothing
-        has moved; the envs before it have)
+    :raises SystemExit: If ``--envs`` is missing, an option that selects runs is given (the whole label moves), or the
+        runs cannot be moved (naming why; nothing has moved)
     """
     if not args.envs:
         parser.error("--relabel moves the runs of --envs: give them")
+    selecting = [name for name in ("algos", "labels", "seeds", "steps") if getattr(args, name) is not None]
+    if selecting:
+        parser.error(f"--relabel moves every run of the label on --envs: --{', --'.join(selecting)} do not apply")
     out = Path(args.out)
-    checkpoint_root = Path(args.checkpoint_dir) if args.checkpoint_dir else None
-    for env_id in args.envs:
-        try:
-            moved = relabel_runs(out, env_id, *args.relabel, args.why, checkpoint_root)
-        except (RelabelError, RunLockedError) as error:
-            raise SystemExit(f"{env_id}: {error}") from None
-        print("\n".join(moved))
+    try:
+        moved = relabel_runs(out, args.envs, *args.relabel, args.why, checkpoint_root(args))
+    except (RelabelError, RunLockedError) as error:
+        raise SystemExit(str(error)) from None
+    print("\n".join(moved))
     summarize(
         out, envs_on_record(out, [], list(profile.envs)), list(profile.labels or profile.algos), args.window or profile.window
     )
     print(f"rewrote {out / 'summary.md'}")
+
+
+def checkpoint_root(args: argparse.Namespace) -> Path:
+    """:return: The folder of the run checkpoints: ``--checkpoint-dir``, default ``<out>/checkpoints``"""
+    return Path(args.checkpoint_dir) if args.checkpoint_dir else Path(args.out) / "checkpoints"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -229,6 +235,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.relabel:
         relabel(args, profile, parser)
         return
+    if args.why:
+        parser.error("--why goes with --relabel")
     if not (args.envs or profile.envs):
         parser.error("give --envs or --profile")
     labels = select_labels(args, profile, parser)

@@ -15,6 +15,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
+from sb3_diffrep.benchmark.runinfo import seed_order
+
 CSV_FIELDS = [
     "step",
     "eval_return_mean",
@@ -134,10 +136,10 @@ class EvalRecorder(BaseCallback):
 
 
 def load_runs(out: Path, env_id: str, algo: str) -> list[np.ndarray]:
-    """:return: One structured array per finished seed of (env, algo)"""
+    """:return: One structured array per finished seed of (env, algo), in seed order"""
     folder = out / "runs" / env_id / algo
     return [
         np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
-        for path in sorted(folder.glob("seed*.csv"))
+        for path in sorted(folder.glob("seed*.csv"), key=seed_order)
         if path.with_suffix(".done").exists()
     ]

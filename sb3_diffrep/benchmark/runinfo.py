@@ -53,11 +53,11 @@ def read_run_info(path: Path) -> dict[str, Any]:
     """
     :param path: A run's ``seed<k>.json``
     :return: Its content
-    :raises RunInfoError: If it is not a UTF-8 JSON object (the message names the file)
+    :raises RunInfoError: If it cannot be read or is not a UTF-8 JSON object (the message names the file)
     """
     try:
         info = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as error:
         raise RunInfoError(f"{path}: unreadable ({error})") from error
     if not isinstance(info, dict):
         raise RunInfoError(f"{path}: unreadable (a JSON {type(info).__name__}, not an object)")
@@ -91,19 +91,55 @@ def recorded_settings(info: dict[str, Any], path: Path | str = "seed<k>.json") -
     return {**info["settings"], "steps": str(info["steps"])}
 
 
+def settings_differences(recorded: dict[str, str], now: dict[str, str]) -> dict[str, tuple[str | None, str | None]]:
+    """
+    :param recorded: Settings a run recorded (:func:`recorded_settings`)
+    :param now: The settings it would run with now, in the same form
+    :return: Setting → (recorded, now) for every setting that differs (``None``: not set on that side)
+    """
+    keys = sorted(recorded.keys() | now.keys())
+    return {key: (recorded.get(key), now.get(key)) for key in keys if recorded.get(key) != now.get(key)}
+
+
+def recorded_differences(path: Path, now: dict[str, str]) -> dict[str, tuple[str | None, str | None]]:
+    """
+    :param path: A run's ``seed<k>.json`` (finished or not)
+    :param now: The settings the run would have now, with its env steps under ``"steps"`` (as :func:`recorded_settings`)
+    :return: What the JSON records differently (:func:`settings_differences`); ``{"settings": ("unreadable" or
+        "not recorded", "the label's")}`` for a JSON that cannot be read or records no settings; empty when there is no
+        JSON or nothing differs
+    """
+    if not path.exists():
+        return {}
+    try:
+        info = read_run_info(path)
+    except RunInfoError:
+        return {"settings": ("unreadable", "the label's")}
+    try:
+        return settings_differences(recorded_settings(info, path), now)
+    except RunInfoError:
+        return {"settings": ("not recorded", "the label's")}
+
+
+def describe_differences(differences: dict[str, tuple[str | None, str | None]]) -> str:
+    """:return: ``"<key> '<recorded>' recorded, '<now>' now; ..."`` (see :func:`recorded_differences`)"""
+    return "; ".join(f"{key} {then!r} recorded, {now!r} now" for key, (then, now) in differences.items())
+
+
+def seed_order(path: Path) -> tuple[int, str]:
+    """:return: Sort key of a run's file (``seed<k>.csv``, ``seed<k>.json``, ...): seeds in numeric order"""
+    digits = path.name.split(".")[0].removeprefix("seed")
+    return (int(digits), path.name) if digits.isdigit() else (-1, path.name)
+
+
 def finished_run_infos(folder: Path) -> list[dict[str, Any]]:
     """
     :param folder: A label's run folder (``<out>/runs/<env>/<label>``)
     :return: The ``seed<k>.json`` of its finished runs, in seed order
     :raises RunInfoError: If one of its JSON files cannot be read
     """
-    infos = [read_run_info(path) for path in sorted(folder.glob("seed*.json"), key=_seed_order)]
+    infos = [read_run_info(path) for path in sorted(folder.glob("seed*.json"), key=seed_order)]
     return [info for info in infos if info.get("finished")]
-
-
-def _seed_order(path: Path) -> tuple[int, str]:
-    digits = path.stem.removeprefix("seed")
-    return (int(digits), path.name) if digits.isdigit() else (-1, path.name)
 
 
 def describe_settings(settings: dict[str, Any]) -> dict[str, str]:

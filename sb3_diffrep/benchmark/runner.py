@@ -18,7 +18,7 @@ from sb3_diffrep.benchmark.envs import EVAL_SEED_OFFSET, make_run_envs
 from sb3_diffrep.benchmark.profiles import Label
 from sb3_diffrep.benchmark.recorder import EvalRecorder
 from sb3_diffrep.benchmark.resume import RunCheckpointCallback, latest_run_checkpoint
-from sb3_diffrep.benchmark.runinfo import RunInfo, describe_settings
+from sb3_diffrep.benchmark.runinfo import RunInfo, describe_differences, describe_settings, recorded_differences
 
 
 class RunLockedError(RuntimeError):
@@ -113,6 +113,12 @@ def run_settings(label: Label, env_id: str, seed: int, steps: int, overrides: di
         prepared.eval_env.close()
 
 
+def run_lock_path(csv_path: Path, checkpoint_dir: Path | None) -> Path:
+    """:return: The lock file a run holds: ``<checkpoint_dir>.lock`` (with the checkpoints, out of the results), else
+    ``<csv>.lock``"""
+    return checkpoint_dir.with_suffix(".lock") if checkpoint_dir is not None else csv_path.with_suffix(".lock")
+
+
 @contextlib.contextmanager
 def run_lock(path: Path) -> Iterator[None]:
     """Hold an exclusive lock on the file ``path`` (released by the OS if the process dies)."""
@@ -154,16 +160,22 @@ def run_one(
     :param checkpoint_dir: The run's checkpoint folder
     :param checkpoint_freq: Env steps between checkpoints (0: none)
     :raises RunLockedError: If another process is running it (``<checkpoint_dir>.lock``, else ``<csv>.lock``, is locked)
+    :raises RecordedSettingsError: If the run's ``seed<k>.json`` records other settings or steps (nothing is written)
     :raises RunFinishedError: If it finished in another process (``<csv>.done``) before this one could take the lock:
         its results are left as they are
     """
     label = algo if isinstance(algo, Label) else Label(algo)
-    # The lock lives with the checkpoints (out of the results); without them, next to the CSV.
-    with run_lock(checkpoint_dir.with_suffix(".lock") if checkpoint_dir is not None else csv_path.with_suffix(".lock")):
+    with run_lock(run_lock_path(csv_path, checkpoint_dir)):
         if csv_path.with_suffix(".done").exists():
             raise RunFinishedError(f"{csv_path}: finished by another process")
         prepared = prepare_run(label, env_id, seed, steps, overrides)
         description = _run_description(prepared, csv_path.parent.name, env_id, steps, eval_freq, eval_episodes)
+        # Checked again under the lock: runs may have been moved here (--relabel) since the command started.
+        differences = recorded_differences(csv_path.with_suffix(".json"), {**description["settings"], "steps": str(steps)})
+        if differences:
+            prepared.env.close()
+            prepared.eval_env.close()
+            raise RecordedSettingsError(f"{csv_path.with_suffix('')}: {describe_differences(differences)}")
         saved = latest_run_checkpoint(checkpoint_dir) if checkpoint_dir is not None else None
         model = saved.restore(prepared.env, prepared.eval_env) if saved is not None else prepared.new_model()
         if model.num_timesteps > steps:

@@ -19,7 +19,7 @@ from typing import Any
 import torch as th
 
 from sb3_diffrep.benchmark.profiles import Label
-from sb3_diffrep.benchmark.runinfo import RunInfoError, read_run_info, recorded_settings
+from sb3_diffrep.benchmark.runinfo import describe_differences, recorded_differences
 from sb3_diffrep.benchmark.runner import RecordedSettingsError, RunFinishedError, RunLockedError, run_one, run_settings
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -66,20 +66,10 @@ class RunTask:
             a JSON that cannot be read or records no settings; empty when there is no JSON or nothing differs
         """
         json_path = self.csv_path.with_suffix(".json")
-        if not json_path.exists():
+        if not json_path.exists():  # nothing on record: the envs need not be built
             return {}
-        try:
-            info = read_run_info(json_path)
-        except RunInfoError:
-            return {"settings": ("unreadable", "the label's")}
-        try:
-            then = recorded_settings(info, json_path)
-        except RunInfoError:
-            return {"settings": ("not recorded", "the label's")}
         now = {**run_settings(self.label, self.env_id, self.seed, self.steps, self.overrides), "steps": str(self.steps)}
-        return {
-            key: (then.get(key), now.get(key)) for key in sorted(then.keys() | now.keys()) if then.get(key) != now.get(key)
-        }
+        return recorded_differences(json_path, now)
 
     def run(self) -> float:
         """:return: Seconds the run took (from its checkpoint, if it resumed)"""
@@ -176,9 +166,7 @@ def check_recorded_settings(tasks: list[RunTask]) -> None:
             stale.append((task, differences))
     if stale:
         lines = [
-            f"{task.csv_path.parent / task.csv_path.stem}: "
-            + "; ".join(f"{key} {then!r} recorded, {now!r} now" for key, (then, now) in differences.items())
-            for task, differences in stale
+            f"{task.csv_path.parent / task.csv_path.stem}: {describe_differences(differences)}" for task, differences in stale
         ]
         raise RecordedSettingsError(
             f"{len(stale)} run(s) in the results folder were made with other settings than their label's now; move "
