@@ -39,9 +39,8 @@ class RelabelError(ValueError):
 
 @dataclasses.dataclass
 class _Move:
-    """One run (env, seed) to move: its folders under both labels and its JSON as it will be written."""
+    """One run (a seed on an env) to move: its folders under both labels and its JSON as it will be written."""
 
-    env_id: str
     seed: str
     folders: tuple[Path, Path]
     checkpoints: tuple[Path, Path]
@@ -141,7 +140,7 @@ def _plan(out: Path, env_id: str, source: str, target: str, checkpoint_root: Pat
     seeds = sorted({path.name.split(".")[0] for path in files}, key=lambda seed: seed_order(Path(seed)))
     if not seeds:
         raise RelabelError(f"{folders[0]}: no runs of {source!r} on {env_id} (nor checkpoints in {checkpoints[0]})")
-    return [_Move(env_id, seed, folders, checkpoints, None) for seed in seeds]
+    return [_Move(seed, folders, checkpoints, None) for seed in seeds]
 
 
 def _relabelled_info(move: _Move, source: str, target: str, why: str) -> dict[str, Any] | None:

@@ -88,7 +88,13 @@ def recorded_settings(info: dict[str, Any], path: Path | str = "seed<k>.json") -
     """
     if not isinstance(info.get("settings"), dict) or "steps" not in info:
         raise RunInfoError(f"{path}: records no settings or no steps")
-    return {**info["settings"], "steps": str(info["steps"])}
+    return settings_with_steps(info["settings"], info["steps"])
+
+
+def settings_with_steps(settings: dict[str, str], steps: int | str) -> dict[str, str]:
+    """:return: A run's settings (:func:`describe_settings`) and its env steps under ``"steps"``: the form in which
+    recorded and current settings are compared (:func:`recorded_differences`)"""
+    return {**settings, "steps": str(steps)}
 
 
 def settings_differences(recorded: dict[str, str], now: dict[str, str]) -> dict[str, tuple[str | None, str | None]]:
@@ -104,7 +110,7 @@ def settings_differences(recorded: dict[str, str], now: dict[str, str]) -> dict[
 def recorded_differences(path: Path, now: dict[str, str]) -> dict[str, tuple[str | None, str | None]]:
     """
     :param path: A run's ``seed<k>.json`` (finished or not)
-    :param now: The settings the run would have now, with its env steps under ``"steps"`` (as :func:`recorded_settings`)
+    :param now: The settings the run would have now, with its env steps (:func:`settings_with_steps`)
     :return: What the JSON records differently (:func:`settings_differences`); ``{"settings": ("unreadable" or
         "not recorded", "the label's")}`` for a JSON that cannot be read or records no settings; empty when there is no
         JSON or nothing differs

@@ -18,7 +18,13 @@ from sb3_diffrep.benchmark.envs import EVAL_SEED_OFFSET, make_run_envs
 from sb3_diffrep.benchmark.profiles import Label
 from sb3_diffrep.benchmark.recorder import EvalRecorder
 from sb3_diffrep.benchmark.resume import RunCheckpointCallback, latest_run_checkpoint
-from sb3_diffrep.benchmark.runinfo import RunInfo, describe_differences, describe_settings, recorded_differences
+from sb3_diffrep.benchmark.runinfo import (
+    RunInfo,
+    describe_differences,
+    describe_settings,
+    recorded_differences,
+    settings_with_steps,
+)
 
 
 class RunLockedError(RuntimeError):
@@ -171,7 +177,7 @@ def run_one(
         prepared = prepare_run(label, env_id, seed, steps, overrides)
         description = _run_description(prepared, csv_path.parent.name, env_id, steps, eval_freq, eval_episodes)
         # Checked again under the lock: runs may have been moved here (--relabel) since the command started.
-        differences = recorded_differences(csv_path.with_suffix(".json"), {**description["settings"], "steps": str(steps)})
+        differences = recorded_differences(csv_path.with_suffix(".json"), settings_with_steps(description["settings"], steps))
         if differences:
             prepared.env.close()
             prepared.eval_env.close()

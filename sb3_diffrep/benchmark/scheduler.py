@@ -19,7 +19,7 @@ from typing import Any
 import torch as th
 
 from sb3_diffrep.benchmark.profiles import Label
-from sb3_diffrep.benchmark.runinfo import describe_differences, recorded_differences
+from sb3_diffrep.benchmark.runinfo import describe_differences, recorded_differences, settings_with_steps
 from sb3_diffrep.benchmark.runner import RecordedSettingsError, RunFinishedError, RunLockedError, run_one, run_settings
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -68,8 +68,8 @@ class RunTask:
         json_path = self.csv_path.with_suffix(".json")
         if not json_path.exists():  # nothing on record: the envs need not be built
             return {}
-        now = {**run_settings(self.label, self.env_id, self.seed, self.steps, self.overrides), "steps": str(self.steps)}
-        return recorded_differences(json_path, now)
+        now = run_settings(self.label, self.env_id, self.seed, self.steps, self.overrides)
+        return recorded_differences(json_path, settings_with_steps(now, self.steps))
 
     def run(self) -> float:
         """:return: Seconds the run took (from its checkpoint, if it resumed)"""
