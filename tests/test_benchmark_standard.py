@@ -46,7 +46,7 @@ def test_committed_runs_match_their_labels():
 
 def test_standard_profile_runs_and_budgets():
     budgets = {(task.env_id, task.name): task.steps for task in standard_tasks()}
-    ablations = ("diffrep_sac_loop2024", "diffrep_sac_critic_trains_psi", "diffrep_sac_frozen_psi")
+    ablations = ("diffrep_sac_loop2024", "diffrep_sac_psi_detached", "diffrep_sac_frozen_psi")
     sac_labels = ("diffrep_sac", *ablations, "sac_loop2024", "sac")
     expected = {(env, label): 50_000 for env in ENVS for label in sac_labels}
     crossq_labels = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
@@ -67,19 +67,21 @@ def settings(label, env_id="HalfCheetah-v5", steps=50_000):
 def test_standard_label_settings():
     zoo_loop = dict(ent_coef="auto", target_update_interval=1, batch_size=256, learning_starts=10_000)
     loop2024 = dict(ent_coef="auto_0.1", target_update_interval=2, batch_size=256, learning_starts=12_500)  # 25K capped
-    prepared, kwargs = settings("diffrep_sac")  # the shipped entry: rl_zoo3's SAC loop
-    assert prepared.label.algorithm_class is DiffRepSAC and zoo_loop.items() <= kwargs.items()
-    prepared, kwargs = settings("diffrep_sac_loop2024")  # the 2024 reference code's loop
+    shipped = zoo_loop | dict(critic_trains_psi=True)  # the shipped entry: rl_zoo3's SAC loop, the critic trains ψ
+    for env_id in ENVS:
+        prepared, kwargs = settings("diffrep_sac", env_id)
+        assert prepared.label.algorithm_class is DiffRepSAC and shipped.items() <= kwargs.items()
+        assert prepared.new_model().critic_trains_psi
+    prepared, kwargs = settings("diffrep_sac_loop2024")  # the 2024 reference code's loop, ψ detached (0.1.x)
     assert prepared.label.algorithm_class is DiffRepSAC and loop2024.items() <= kwargs.items()
+    assert "critic_trains_psi" not in kwargs and not prepared.new_model().critic_trains_psi
     prepared, kwargs = settings("sac_loop2024")  # SB3's SAC with the same loop
     assert prepared.label.algorithm_class is RunIntervalSAC and loop2024.items() <= kwargs.items()
     assert "policy_kwargs" not in kwargs
-    for label, setting in [
-        ("diffrep_sac_critic_trains_psi", dict(critic_trains_psi=True)),
-        ("diffrep_sac_frozen_psi", dict(feature_updates=0)),
-    ]:
-        prepared, kwargs = settings(label)  # one representation setting changed, the shipped loop kept
+    for label, setting in [("diffrep_sac_psi_detached", dict()), ("diffrep_sac_frozen_psi", dict(feature_updates=0))]:
+        prepared, kwargs = settings(label)  # ψ out of the critic's gradient (library default), the shipped loop kept
         assert prepared.label.algorithm_class is DiffRepSAC and (zoo_loop | setting).items() <= kwargs.items()
+        assert "critic_trains_psi" not in kwargs and not prepared.new_model().critic_trains_psi
     prepared, kwargs = settings("sac")
     assert prepared.label.algorithm_class is SAC and kwargs["learning_starts"] == 10_000 and "ent_coef" not in kwargs
     prepared, kwargs = settings("crossq", steps=20_000)
@@ -112,6 +114,7 @@ def test_paper_profile_keeps_the_reference_loop():
     loop = {key: value for key, value in REFERENCE_SAC_KWARGS["neurips2024"].items() if key != "gamma"}
     prepared = prepare_run(labels["diffrep_sac"], "Hopper-v5", 0, 200_000)
     assert loop.items() <= prepared.kwargs.items() and prepared.kwargs["learning_starts"] == 25_000
+    assert prepared.kwargs["critic_trains_psi"] is False  # as the paper's runs, not the shipped entry's [bench] setting
     prepared = prepare_run(labels["sac"], "Hopper-v5", 0, 200_000)  # the baselines keep their zoo entries
     assert prepared.kwargs["learning_starts"] == 10_000 and "ent_coef" not in prepared.kwargs
 

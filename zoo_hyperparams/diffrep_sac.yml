@@ -13,10 +13,18 @@
 #             -params learning_starts:25000 ent_coef:"'auto_0.1'" target_update_interval:2
 #           to train with it. Its representation settings (bilinear head, 4 representation updates at lr 3e-3, 1%
 #           epsilon-greedy, ELU actor) are `variant: neurips2024`; add  -params variant:"'neurips2024'"  to train
-#           with them (about 6x slower per env step on a CPU, docs/perf-notes.md). Without it: the library defaults
+#           with them (about 6x slower per env step on a CPU, docs/perf-notes.md), and  critic_trains_psi:False  on
+#           the entries marked [bench] (an entry's value beats the variant's). Without it: the library defaults
 #           (energy score head, one representation update at lr 3e-4, reward head 0.1; README "Library defaults").
 #   [paper] the paper's protocol: 200K environment steps on the MBBL tasks (Table 1)
 #   [cpu]   a deviation for cost on CPUs, with the measurement in the comment
+#   [bench] measured on this project's benchmark (docs/benchmarks.md, 3 seeds each): critic_trains_psi: True, the
+#           critic's TD gradient into psi besides score matching. A deviation from both state-based reference codes
+#           (they keep psi out of the critic's gradient; the authors' image code lets it in). Standard profile
+#           (50K steps) against the same entry without it: Hopper-v5 586 +- 136 vs 371 +- 28, HalfCheetah-v5
+#           4670 vs 4496, Walker2d-v5 488 vs 389, Ant-v5 628 vs 493; quick profile (10K) Reacher-v5 -7.5 vs -7.7.
+#           Not set where it lost (InvertedPendulum-v5, 874 +- 179 vs 1000 +- 0 at 10K) or was not measured.
+#           Train without it:  -params critic_trains_psi:False
 
 # Environments not listed: SAC's defaults with DiffRepSAC's library defaults.
 default:
@@ -51,26 +59,32 @@ MountainCarContinuous-v0:
 # docs/benchmarks.md) it gave DiffRepSAC a higher return and area under the curve on HalfCheetah, Hopper, Walker2d
 # and Ant (v5) than the reference code's loop.
 # buffer_size 2e5 = the whole run (identical to the reference's 1e6 for a 200K-step run, 5x less memory).
-HalfCheetah-v5: &mujoco
-  n_timesteps: !!float 2e5
-  policy: 'MlpPolicy'
-  learning_starts: 10000
-  ent_coef: 'auto'
-  target_update_interval: 1
-  batch_size: 256
-  buffer_size: 200000
+# The anchor *mujoco is these settings without [bench]'s critic_trains_psi.
+HalfCheetah-v5:
+  <<: &mujoco
+    n_timesteps: !!float 2e5
+    policy: 'MlpPolicy'
+    learning_starts: 10000
+    ent_coef: 'auto'
+    target_update_interval: 1
+    batch_size: 256
+    buffer_size: 200000
+  critic_trains_psi: True  # [bench]
 
 # MBBL gym_fhopper (Hopper-ET) = Hopper-v5 defaults
 Hopper-v5:
   <<: *mujoco
+  critic_trains_psi: True  # [bench]
 
 # MBBL gym_fwalker2d (Walker-ET) = Walker2d-v5 defaults
 Walker2d-v5:
   <<: *mujoco
+  critic_trains_psi: True  # [bench]
 
 # MBBL gym_fant (Ant-ET, 27-dim observation) = Ant-v5 without the contact forces (v5's default obs is 105-dim)
 Ant-v5:
   <<: *mujoco
+  critic_trains_psi: True  # [bench]
   env_kwargs:
     include_cfrc_ext_in_observation: False
 
@@ -92,6 +106,7 @@ Swimmer-v5:
 # MBBL gym_reacher = Reacher-v5 (50-step episodes); no zoo SAC entry
 Reacher-v5:
   <<: *mujoco
+  critic_trains_psi: True  # [bench]
 
 # MBBL gym_invertedPendulum differs (reward -theta^2, 100 steps, no termination); v5 gives +1 per step
 InvertedPendulum-v5:

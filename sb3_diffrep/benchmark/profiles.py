@@ -27,6 +27,7 @@ class Label:
     :param entry: A function of the env id giving the raw YAML entry, instead of ``zoo_entry(algo, env_id)``
         (a module-level function, so that the label can be sent to worker processes)
     :param algorithm: The class, instead of ``ALGORITHMS[algo]``
+    :param drop_keys: Constructor arguments removed from the preprocessed entry (the class default applies)
     :param drop_policy_kwargs: ``policy_kwargs`` keys removed from the preprocessed entry (the class default applies)
     :param overrides: Constructor arguments over the preprocessed entry (see
         :func:`~sb3_diffrep.benchmark.config.merge_kwargs`)
@@ -36,6 +37,7 @@ class Label:
     algo: str
     entry: Callable[[str], dict[str, Any]] | None = None
     algorithm: type[OffPolicyAlgorithm] | None = None
+    drop_keys: tuple[str, ...] = ()
     drop_policy_kwargs: tuple[str, ...] = ()
     overrides: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False)
     description: str = ""
@@ -116,6 +118,9 @@ def sac_loop_entry(env_id: str) -> dict[str, Any]:
 #: Seeds and evaluation of the CPU-sized profiles.
 _SHORT_PROFILE: dict[str, Any] = dict(seeds=3, eval_freq=2000, eval_episodes=5, window=4000, algos=("diffrep_sac", "sac"))
 
+#: The shipped entry's setting that the labels with ψ out of the critic's gradient drop (the library default applies).
+_PSI_ROUTING = ("critic_trains_psi",)
+
 #: The tasks of the standard profile.
 STANDARD_ENVS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5")
 
@@ -124,13 +129,22 @@ STANDARD_LABELS: dict[str, Label] = {
     "diffrep_sac": Label(
         "diffrep_sac",
         description="DiffRepSAC, the shipped zoo entry (its SAC loop is rl_zoo3's SAC entry's: warm-up 10K, initial "
-        "temperature 1, target update every step)",
+        "temperature 1, target update every step; the critic's TD gradient trains ψ too, critic_trains_psi=True)",
+    ),
+    "diffrep_sac_psi_detached": Label(
+        "diffrep_sac",
+        drop_keys=_PSI_ROUTING,
+        description="DiffRepSAC, the shipped entry with ψ out of the critic's gradient (the library default "
+        "critic_trains_psi=False, as both state-based reference codes): the shipped entry before 0.2.0's [bench] "
+        "setting (#13 part 4)",
     ),
     "diffrep_sac_loop2024": Label(
         "diffrep_sac",
+        drop_keys=_PSI_ROUTING,
         overrides=REFERENCE_LOOP_2024,
         description="DiffRepSAC, the shipped entry with the 2024 reference code's SAC loop (warm-up 25K, initial "
-        "temperature 0.1, target update every 2nd step): the shipped entry in 0.1.x (#13 part 4)",
+        "temperature 0.1, target update every 2nd step) and ψ out of the critic's gradient: the shipped entry in 0.1.x "
+        "(#13 part 4)",
     ),
     "sac_loop2024": Label(
         "sac",
@@ -139,13 +153,9 @@ STANDARD_LABELS: dict[str, Label] = {
         description="SB3 SAC with the 2024 reference code's SAC loop (as diffrep_sac_loop2024), target updates counted "
         "over the run (RunIntervalSAC)",
     ),
-    "diffrep_sac_critic_trains_psi": Label(
-        "diffrep_sac",
-        overrides=dict(critic_trains_psi=True),
-        description="DiffRepSAC, the shipped entry with the critic's TD gradient into ψ as well (#13 part 4)",
-    ),
     "diffrep_sac_frozen_psi": Label(
         "diffrep_sac",
+        drop_keys=_PSI_ROUTING,
         overrides=dict(feature_updates=0),
         description="DiffRepSAC, the shipped entry with ψ frozen at its random initialisation: the critic is linear on "
         "random features of (s, a) (#13 part 4)",
@@ -194,7 +204,7 @@ PROFILES: dict[str, Profile] = {
     # State-based POMDPs: velocities hidden, the last 3 observations stacked (zoo_hyperparams, *-MaskedVel-v5).
     "pomdp": Profile(envs={"HalfCheetah-MaskedVel-v5": 20_000, "Hopper-MaskedVel-v5": 20_000}, **_SHORT_PROFILE),
     # The paper's protocol on the Gymnasium v5 versions of its MBBL tasks (README, "With the RL zoo"), DiffRepSAC with
-    # the reference code's SAC loop (the paper's runs).
+    # the reference code's SAC loop and ψ out of the critic's gradient (the paper's runs).
     "paper": Profile(
         envs={
             env: 200_000
@@ -204,7 +214,7 @@ PROFILES: dict[str, Profile] = {
         eval_freq=5000,
         eval_episodes=10,
         window=10_000,
-        algo_overrides={"diffrep_sac": REFERENCE_LOOP_2024},
+        algo_overrides={"diffrep_sac": {**REFERENCE_LOOP_2024, "critic_trains_psi": False}},
     ),
     # The MuJoCo suite against SAC (zoo entry; both algorithms also with the 2024 reference loop) and CrossQ
     # (docs/benchmarks.md, "Standard profile").

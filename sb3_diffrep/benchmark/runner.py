@@ -69,7 +69,7 @@ def prepare_run(label: Label, env_id: str, seed: int, steps: int, overrides: dic
     """
     The label's entry with the task definition of the shipped entry (:func:`~sb3_diffrep.benchmark.config.task_entry`),
     preprocessed as the zoo does (:class:`~sb3_diffrep.benchmark.config.ZooEntry`); the label's dropped
-    ``policy_kwargs`` keys, then the label's and the caller's overrides. Short budgets: the warm-up
+    arguments and ``policy_kwargs`` keys, then the label's and the caller's overrides. Short budgets: the warm-up
     (``learning_starts``) is capped at a quarter of the run and the buffer at the run's length, for every algorithm
     alike.
 
@@ -82,7 +82,7 @@ def prepare_run(label: Label, env_id: str, seed: int, steps: int, overrides: dic
     """
     entry = ZooEntry(label.algo, env_id, task_entry(label.raw_entry(env_id), env_id), n_timesteps=steps)
     env, eval_env = make_run_envs(entry, seed)
-    kwargs = entry.model_kwargs(env)
+    kwargs = {key: value for key, value in entry.model_kwargs(env).items() if key not in label.drop_keys}
     if label.drop_policy_kwargs and kwargs.get("policy_kwargs"):
         kwargs["policy_kwargs"] = {k: v for k, v in kwargs["policy_kwargs"].items() if k not in label.drop_policy_kwargs}
     kwargs = merge_kwargs(merge_kwargs(kwargs, label.overrides), overrides or {})
