@@ -135,8 +135,8 @@ STANDARD_LABELS: dict[str, Label] = {
         "diffrep_sac",
         drop_keys=_PSI_ROUTING,
         description="DiffRepSAC, the shipped entry with ψ out of the critic's gradient (the library default "
-        "critic_trains_psi=False, as both state-based reference codes): the shipped entry before 0.2.0's [bench] "
-        "setting (#13 part 4)",
+        "critic_trains_psi=False, as both state-based reference codes): the shipped entry until it set "
+        "critic_trains_psi ([bench], 0.2.0; #13 part 4)",
     ),
     "diffrep_sac_loop2024": Label(
         "diffrep_sac",
