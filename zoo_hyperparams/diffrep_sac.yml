@@ -54,7 +54,8 @@ MountainCarContinuous-v0:
   policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64], critic_net_arch=[256], use_expln=True)"
 
 # MuJoCo: [paper] 200K steps; [zoo] SAC loop (the zoo's SAC -v4 MuJoCo entries: 10k warm-up steps, initial
-# temperature 1, target update every step, batch 256); library-default representation.
+# temperature 1, target update every step, batch 256); library-default representation, except [bench]'s
+# critic_trains_psi on the five entries that set it.
 # The SAC loop is the zoo's, not [rlrep]'s, since 0.2.0: on the standard profile (50K steps, 3 seeds,
 # docs/benchmarks.md) it gave DiffRepSAC a higher return and area under the curve on HalfCheetah, Hopper, Walker2d
 # and Ant (v5) than the reference code's loop.
