@@ -13,7 +13,7 @@ from stable_baselines3 import SAC
 from sb3_diffrep.benchmark import CSV_FIELDS, PROFILES, summarize
 from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
 from sb3_diffrep.benchmark.cli import build_parser, plan_tasks, select_labels
-from sb3_diffrep.benchmark.runner import prepare_run
+from sb3_diffrep.benchmark.runner import RecordedSettingsError, prepare_run
 from sb3_diffrep.benchmark.scheduler import check_recorded_settings
 from sb3_diffrep.benchmark.stats import area_under_curve
 from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS, DiffRepSAC
@@ -42,6 +42,22 @@ def test_committed_runs_match_their_labels():
     quick = profile_tasks("quick", "--out", str(results / "quick"))
     check_recorded_settings(quick)
     assert sum(task.done for task in quick) >= 12
+
+
+@pytest.mark.parametrize(
+    "name, kwargs", [("diffrep_sac_psi_detached", "dict()"), ("diffrep_sac_frozen_psi", "dict(feature_updates=0)")]
+)
+def test_quick_ablations_with_psi_detached_can_be_rerun(name, kwargs):
+    # the quick Reacher-v5 ablations were made before the shipped entry set critic_trains_psi ([bench]): --diffrep-drop
+    # gives their settings again (the library default), without it the command refuses them, naming the setting
+    results = Path(__file__).parents[1] / "docs" / "results" / "quick"
+    command = ["--out", str(results), "--envs", "Reacher-v5", "--algos", "diffrep_sac", "--diffrep-name", name]
+    command += ["--diffrep-kwargs", kwargs]
+    tasks = profile_tasks("quick", *command, "--diffrep-drop", "critic_trains_psi")
+    assert all(task.done for task in tasks) and len(tasks) == 3
+    check_recorded_settings(tasks)
+    with pytest.raises(RecordedSettingsError, match="critic_trains_psi"):
+        check_recorded_settings(profile_tasks("quick", *command))
 
 
 def test_standard_profile_runs_and_budgets():

@@ -14,7 +14,8 @@
 #           to train with it. Its representation settings (bilinear head, 4 representation updates at lr 3e-3, 1%
 #           epsilon-greedy, ELU actor) are `variant: neurips2024`; add  -params variant:"'neurips2024'"  to train
 #           with them (about 6x slower per env step on a CPU, docs/perf-notes.md), and  critic_trains_psi:False  on
-#           the entries marked [bench] (an entry's value beats the variant's). Without it: the library defaults
+#           the entries marked [bench] (an entry's value beats the variant's; with variant spectral2025, whose
+#           psi_target_mode 'ema' cannot be combined with it, the model refuses to build). Without it: the library defaults
 #           (energy score head, one representation update at lr 3e-4, reward head 0.1; README "Library defaults").
 #   [paper] the paper's protocol: 200K environment steps on the MBBL tasks (Table 1)
 #   [cpu]   a deviation for cost on CPUs, with the measurement in the comment
@@ -23,7 +24,7 @@
 #           (they keep psi out of the critic's gradient; the authors' image code lets it in). Standard profile
 #           (50K steps) against the same entry without it: Hopper-v5 586 +- 136 vs 371 +- 28, HalfCheetah-v5
 #           4670 vs 4496, Walker2d-v5 488 vs 389, Ant-v5 628 vs 493; quick profile (10K) Reacher-v5 -7.5 vs -7.7.
-#           Not set where it lost (InvertedPendulum-v5, 874 +- 179 vs 1000 +- 0 at 10K) or was not measured.
+#           Not set where it lost (InvertedPendulum-v5, 874 +- 178 vs 1000 +- 0 at 10K) or was not measured.
 #           Train without it:  -params critic_trains_psi:False
 
 # Environments not listed: SAC's defaults with DiffRepSAC's library defaults.

@@ -89,6 +89,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="DiffRepSAC arguments over its YAML entry, e.g. \"dict(variant='neurips2024')\"",
     )
     parser.add_argument(
+        "--diffrep-drop",
+        nargs="+",
+        default=[],
+        metavar="KEY",
+        help="DiffRepSAC arguments removed from its YAML entry, so that the library default applies, e.g. "
+        "critic_trains_psi (set by the shipped MuJoCo entries that carry [bench])",
+    )
+    parser.add_argument(
         "--diffrep-name",
         default="diffrep_sac",
         help="label of the DiffRepSAC runs (results folder, tables, plots); finished runs of a label are not rerun, so "
@@ -116,7 +124,8 @@ def select_labels(args: argparse.Namespace, profile: Profile, parser: argparse.A
     """
     :return: Run label → what it trains: the profile's labels (``--labels`` picks some), or one label per algorithm
         of ``--algos`` (default: the profile's ``algos``) named by ``--diffrep-name``/``--baseline-suffix``; the
-        ``--diffrep-kwargs``/``--baseline-kwargs`` go over the DiffRepSAC/other labels' entries
+        ``--diffrep-kwargs``/``--baseline-kwargs`` go over the DiffRepSAC/other labels' entries, and
+        ``--diffrep-drop`` removes arguments from the DiffRepSAC labels' entries
     """
     diffrep, baseline = evaluate_kwargs(args.diffrep_kwargs), evaluate_kwargs(args.baseline_kwargs)
     if profile.labels is not None and not args.algos:
@@ -138,9 +147,14 @@ def select_labels(args: argparse.Namespace, profile: Profile, parser: argparse.A
         }
         if len(chosen) < len(algos):
             parser.error(f"--diffrep-name {args.diffrep_name!r} is also the label of a baseline")
+    drop = tuple(args.diffrep_drop)
     return {
-        name: dataclasses.replace(
-            label, overrides={**label.overrides, **(diffrep if label.algo == "diffrep_sac" else baseline)}
+        name: (
+            dataclasses.replace(
+                label, drop_keys=tuple(dict.fromkeys(label.drop_keys + drop)), overrides={**label.overrides, **diffrep}
+            )
+            if label.algo == "diffrep_sac"
+            else dataclasses.replace(label, overrides={**label.overrides, **baseline})
         )
         for name, label in chosen.items()
     }
