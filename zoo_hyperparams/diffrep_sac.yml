@@ -15,8 +15,9 @@
 #           epsilon-greedy, ELU actor) are `variant: neurips2024`; add  -params variant:"'neurips2024'"  to train
 #           with them (about 6x slower per env step on a CPU, docs/perf-notes.md), and  critic_trains_psi:False  on
 #           the entries marked [bench] (an entry's value beats the variant's; with variant spectral2025, whose
-#           psi_target_mode 'ema' cannot be combined with it, the model refuses to build). Without it: the library defaults
-#           (energy score head, one representation update at lr 3e-4, reward head 0.1; README "Library defaults").
+#           psi_target_mode 'ema' cannot be combined with it, the model refuses to build). Without it: the library
+#           defaults (energy score head, one representation update at lr 3e-4, reward head 0.1; README "Library
+#           defaults").
 #   [paper] the paper's protocol: 200K environment steps on the MBBL tasks (Table 1)
 #   [cpu]   a deviation for cost on CPUs, with the measurement in the comment
 #   [bench] measured on this project's benchmark (docs/benchmarks.md, 3 seeds each): critic_trains_psi: True, the
