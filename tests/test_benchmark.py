@@ -118,7 +118,12 @@ def test_pomdp_task_runs_under_the_same_wrappers(tmp_path):
     main([*args, "--eval-freq", "120", "--eval-episodes", "1", "--window", "120", "--out", str(tmp_path), "--threads", "1"])
     for algo in ("diffrep_sac", "sac"):
         assert (tmp_path / "runs" / "Hopper-MaskedVel-v5" / algo / "seed0.done").exists()
-    assert PROFILES["pomdp"].envs.keys() == {"HalfCheetah-MaskedVel-v5", "Hopper-MaskedVel-v5"}
+    assert PROFILES["pomdp"].envs.keys() == {
+        "HalfCheetah-MaskedVel-v5",
+        "Hopper-MaskedVel-v5",
+        "Walker2d-MaskedVel-v5",
+        "Ant-MaskedVel-v5",
+    }
 
 
 def test_final_step_is_evaluated_once(tmp_path):
@@ -127,3 +132,14 @@ def test_final_step_is_evaluated_once(tmp_path):
     main([*args, "--eval-episodes", "1", "--window", "100", "--out", str(tmp_path), "--threads", "1"])
     table = np.genfromtxt(tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv", delimiter=",", names=True)
     assert list(table["step"]) == [100, 200, 250]
+
+
+def test_task_overrides_of_a_label():
+    from sb3_diffrep.benchmark.config import task_entry
+
+    shipped = zoo_entry("diffrep_sac", "Hopper-MaskedVel-v5")
+    assert task_entry(zoo_entry("sac", "Hopper-v5"), "Hopper-MaskedVel-v5")["frame_stack"] == shipped["frame_stack"] == 3
+    assert "frame_stack" not in task_entry(shipped, "Hopper-MaskedVel-v5", {"frame_stack": None})
+    assert task_entry(shipped, "Hopper-MaskedVel-v5", {"frame_stack": 5})["frame_stack"] == 5
+    with pytest.raises(ValueError, match=r"task keys must be among .*'learning_rate'"):
+        task_entry(shipped, "Hopper-MaskedVel-v5", {"learning_rate": 1e-3})

@@ -1,5 +1,6 @@
 """Benchmark runs interrupted at any point (kill -9, an exception) and resumed write an uninterrupted run's evaluations."""
 
+import dataclasses
 import json
 import os
 import re
@@ -291,3 +292,33 @@ def test_relabel_refuses_what_it_cannot_move(tmp_path, source, target, problem):
     with pytest.raises(RelabelError, match=re.escape(problem)):
         relabel_runs(tmp_path, ["Pendulum-v1"], source, target, "why", tmp_path / "checkpoints")
     assert (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv").exists()
+
+
+def test_recurrent_ppo_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path, monkeypatch):
+    # the POMDP profile's on-policy baseline: LSTM states, VecNormalize statistics and the rollout position travel with
+    # the checkpoint (taken between two rollouts); nothing is evaluated past the run's length
+    from sb3_diffrep.benchmark.profiles import POMDP_LABELS
+
+    tiny = dict(n_steps=64, batch_size=32, n_epochs=2, policy_kwargs=dict(lstm_hidden_size=8))
+    label = dataclasses.replace(POMDP_LABELS["ppo_lstm"], overrides=tiny)
+    run = dict(env_id="Hopper-MaskedVel-v5", seed=0, steps=300, eval_freq=100, eval_episodes=1)
+    run_one(label, **run, csv_path=tmp_path / "ref" / "seed0.csv")
+    save_checkpoint = resume_module.save_checkpoint
+
+    def save_then_stop(model, path):
+        save_checkpoint(model, path)
+        raise Interrupted
+
+    monkeypatch.setattr(resume_module, "save_checkpoint", save_then_stop)
+    resumed = dict(csv_path=tmp_path / "resumed" / "seed0.csv", checkpoint_dir=tmp_path / "ckpt", checkpoint_freq=128)
+    with pytest.raises(Interrupted):
+        run_one(label, **run, **resumed)
+    monkeypatch.undo()
+    run_one(label, **run, **resumed)
+    rows = [
+        np.genfromtxt(tmp_path / name / "seed0.csv", delimiter=",", names=True)[EVAL_COLUMNS] for name in ("ref", "resumed")
+    ]
+    assert rows[0].tolist() == rows[1].tolist()
+    assert [row[0] for row in rows[0]] == [100, 200, 300]  # the last rollout runs to step 320: no evaluation there
+    settings = json.loads((tmp_path / "ref" / "seed0.json").read_text())["settings"]
+    assert settings["frame_stack"] == "None" and settings["policy"] == "MlpLstmPolicy"

@@ -139,6 +139,11 @@ Walker2d-MaskedVel-v5:
   <<: *mujoco
   frame_stack: 3
 
+# positions only (13 dims: the contact forces of Ant-v5's observation are not positions either)
+Ant-MaskedVel-v5:
+  <<: *mujoco
+  frame_stack: 3
+
 # Goal-conditioned gymnasium-robotics tasks with HER. [zoo] the zoo's SAC/TQC FetchReach-v1 entry: VecNormalize on
 # observations, gamma 0.95, learning rate 1e-3, 1000 warm-up steps, batch 256, actor [64, 64], one critic head,
 # HER 'future' with 4 sampled goals. psi reads observation and both goals; the score model diffuses the next

@@ -68,15 +68,23 @@ def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
     raise ValueError(f"No entry for {env_id} (nor a default) in {path}")
 
 
-def task_entry(label_entry: dict[str, Any], env_id: str) -> dict[str, Any]:
+def task_entry(label_entry: dict[str, Any], env_id: str, task: dict[str, Any] | None = None) -> dict[str, Any]:
     """
     :param label_entry: An algorithm's YAML entry for the task
     :param env_id: Gymnasium id
+    :param task: Task-definition keys (:data:`TASK_KEYS`) over the shipped entry's; a ``None`` value removes the key
     :return: The entry with the task definition (:data:`TASK_KEYS`) of the shipped entry where that one sets them:
-        every algorithm sees the same observations (e.g. Ant-v5's 27-dim observation, a POMDP's frame stack)
+        every algorithm sees the same observations (e.g. Ant-v5's 27-dim observation, a POMDP's frame stack), unless
+        ``task`` says otherwise (e.g. RecurrentPPO without the frame stack, a history-length ablation)
+    :raises ValueError: If ``task`` sets a key that is not a task-definition key
     """
+    task = task or {}
+    unknown = set(task) - set(TASK_KEYS)
+    if unknown:
+        raise ValueError(f"task keys must be among {TASK_KEYS}, got {sorted(unknown)}")
     shipped = zoo_entry("diffrep_sac", env_id)
-    return {**label_entry, **{key: shipped[key] for key in TASK_KEYS if key in shipped}}
+    entry = {**label_entry, **{key: shipped[key] for key in TASK_KEYS if key in shipped}, **task}
+    return {key: value for key, value in entry.items() if not (key in task and value is None)}
 
 
 def evaluate_kwargs(text: str) -> dict[str, Any]:

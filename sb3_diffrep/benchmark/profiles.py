@@ -5,11 +5,15 @@ from __future__ import annotations
 import copy
 import dataclasses
 import inspect
+from pathlib import Path
 from collections.abc import Callable
 from typing import Any
 
+import rl_zoo3
+import yaml
+from sb3_contrib import RecurrentPPO
 from stable_baselines3 import SAC
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_diffrep.benchmark.algorithms import ALGORITHMS, RunIntervalSAC
 from sb3_diffrep.benchmark.config import zoo_entry
@@ -27,6 +31,9 @@ class Label:
     :param entry: A function of the env id giving the raw YAML entry, instead of ``zoo_entry(algo, env_id)``
         (a module-level function, so that the label can be sent to worker processes)
     :param algorithm: The class, instead of ``ALGORITHMS[algo]``
+    :param task: Task-definition keys (``frame_stack``, ``env_kwargs``, ``env_wrapper``) over the shipped entry's
+        (:func:`~sb3_diffrep.benchmark.config.task_entry`); ``None`` removes the key (e.g. ``frame_stack: None``: no
+        history)
     :param drop_keys: Constructor arguments removed from the preprocessed entry (the class default applies)
     :param drop_policy_kwargs: ``policy_kwargs`` keys removed from the preprocessed entry (the class default applies)
     :param overrides: Constructor arguments over the preprocessed entry (see
@@ -36,7 +43,8 @@ class Label:
 
     algo: str
     entry: Callable[[str], dict[str, Any]] | None = None
-    algorithm: type[OffPolicyAlgorithm] | None = None
+    algorithm: type[BaseAlgorithm] | None = None
+    task: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False)
     drop_keys: tuple[str, ...] = ()
     drop_policy_kwargs: tuple[str, ...] = ()
     overrides: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False)
@@ -47,7 +55,7 @@ class Label:
         return self.entry(env_id) if self.entry is not None else zoo_entry(self.algo, env_id)
 
     @property
-    def algorithm_class(self) -> type[OffPolicyAlgorithm]:
+    def algorithm_class(self) -> type[BaseAlgorithm]:
         """The class trained."""
         return self.algorithm or ALGORITHMS[self.algo]
 
@@ -195,14 +203,90 @@ STANDARD_LABELS: dict[str, Label] = {
 #: The labels that run 20K steps (CrossQ's cost on a CPU) in the standard profile.
 _STANDARD_20K = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
 
+#: The tasks of the POMDP profile: positions only (``MaskVelocityWrapper``), the shipped entries' 3-frame history.
+POMDP_ENVS = ("HalfCheetah-MaskedVel-v5", "Hopper-MaskedVel-v5", "Walker2d-MaskedVel-v5", "Ant-MaskedVel-v5")
+
+#: RecurrentPPO's settings in the POMDP profile over rl_zoo3's recurrent MuJoCo entry (``ppo_lstm.yml``,
+#: ``HalfCheetahBulletEnv-v0``: 16 envs x 256 steps per rollout, minibatches of 128, 10 epochs): one training env,
+#: as every label of the benchmark, with a rollout of 2048 steps (SB3 PPO's default) and the zoo's minibatch size,
+#: so that each transition is reused as often as there (10 epochs) in minibatches of the same size.
+PPO_LSTM_ROLLOUT: dict[str, Any] = dict(n_envs=1, n_steps=2048, batch_size=128)
+
+
+def ppo_lstm_entry(env_id: str) -> dict[str, Any]:
+    """
+    sb3-contrib RecurrentPPO (``MlpLstmPolicy``) with rl_zoo3's recurrent MuJoCo settings: the zoo's
+    ``ppo_lstm.yml`` entry for ``HalfCheetahBulletEnv-v0`` (shared by its PyBullet locomotion tasks: ``normalize``,
+    gamma 0.99, GAE lambda 0.9, 10 epochs, learning rate 3e-4, clip range 0.2, an LSTM of 128 units for the actor
+    and one for the critic on the observation, no hidden layers after it, ReLU, no orthogonal init) with
+    :data:`PPO_LSTM_ROLLOUT`. The zoo has no Gymnasium MuJoCo entry for it.
+
+    :param env_id: Gymnasium id (the entry is the same for every task)
+    :return: The raw entry
+    """
+    entries = yaml.safe_load((Path(rl_zoo3.__file__).parent / "hyperparams" / "ppo_lstm.yml").read_text())
+    return {**entries["HalfCheetahBulletEnv-v0"], **PPO_LSTM_ROLLOUT}
+
+
+#: The labels of the POMDP profile (#25): the main grid, then the ablations of DiffRepSAC's history and target.
+POMDP_LABELS: dict[str, Label] = {
+    "diffrep_sac": Label("diffrep_sac", description="DiffRepSAC, the shipped zoo entry (3-frame history)"),
+    "sac": Label("sac", description="SB3 SAC, rl_zoo3's entry (-v4) with the same 3-frame history"),
+    "crossq": dataclasses.replace(
+        STANDARD_LABELS["crossq"], description=STANDARD_LABELS["crossq"].description + ", the same 3-frame history"
+    ),
+    "ppo_lstm": Label(
+        "ppo_lstm",
+        entry=ppo_lstm_entry,
+        algorithm=RecurrentPPO,
+        task={"frame_stack": None},
+        description="sb3-contrib RecurrentPPO (MlpLstmPolicy), rl_zoo3's recurrent MuJoCo settings with one env, "
+        "rollouts of 2048 steps, minibatches of 128; no frame stack (its LSTM carries the history)",
+    ),
+    "diffrep_sac_history1": Label(
+        "diffrep_sac", task={"frame_stack": None}, description="DiffRepSAC, the shipped entry without a history"
+    ),
+    "diffrep_sac_history5": Label(
+        "diffrep_sac", task={"frame_stack": 5}, description="DiffRepSAC, the shipped entry with a 5-frame history"
+    ),
+    "diffrep_sac_diffuse_stack": Label(
+        "diffrep_sac",
+        overrides=dict(policy_kwargs=dict(stacked_frames=1)),
+        description="DiffRepSAC, the shipped entry diffusing the whole stacked next observation (3 frames) instead of "
+        "its newest frame",
+    ),
+    "diffrep_sac_critic_psi": Label(
+        "diffrep_sac",
+        overrides=dict(critic_trains_psi=True),
+        description="DiffRepSAC, the shipped entry with the critic's TD gradient into ψ (critic_trains_psi=True, the "
+        "fully observed entries' [bench] setting)",
+    ),
+    "diffrep_crossq": dataclasses.replace(
+        STANDARD_LABELS["diffrep_crossq"], description=STANDARD_LABELS["diffrep_crossq"].description + ", 3-frame history"
+    ),
+}
+
 PROFILES: dict[str, Profile] = {
     # Sized for a 2-core CPU (about an hour for diffrep_sac and sac; tqc/crossq add to it).
     "quick": Profile(
         envs={"Pendulum-v1": 8000, "InvertedPendulum-v5": 10_000, "Reacher-v5": 10_000, "HalfCheetah-v5": 20_000},
         **_SHORT_PROFILE,
     ),
-    # State-based POMDPs: velocities hidden, the last 3 observations stacked (zoo_hyperparams, *-MaskedVel-v5).
-    "pomdp": Profile(envs={"HalfCheetah-MaskedVel-v5": 20_000, "Hopper-MaskedVel-v5": 20_000}, **_SHORT_PROFILE),
+    # State-based POMDPs: velocities hidden, the last 3 observations stacked (zoo_hyperparams, *-MaskedVel-v5), against
+    # SAC, CrossQ and RecurrentPPO; the standard profile's protocol (docs/benchmarks.md, "POMDP profile").
+    "pomdp": Profile(
+        envs=dict.fromkeys(POMDP_ENVS, 50_000),
+        seeds=3,
+        eval_freq=5000,
+        eval_episodes=10,
+        window=10_000,
+        labels=POMDP_LABELS,
+        budgets={
+            "crossq": dict.fromkeys(POMDP_ENVS, 20_000),
+            "diffrep_crossq": dict.fromkeys(POMDP_ENVS, 20_000),
+            "ppo_lstm": dict.fromkeys(POMDP_ENVS, 200_000),
+        },
+    ),
     # The paper's protocol on the Gymnasium v5 versions of its MBBL tasks (README, "With the RL zoo"), DiffRepSAC with
     # the reference code's SAC loop and ψ out of the critic's gradient (the paper's runs).
     "paper": Profile(

@@ -31,7 +31,8 @@ CSV_FIELDS = [
 class EvalRecorder(BaseCallback):
     """
     Deterministic evaluation every ``eval_freq`` steps and at the last step of the run (once, also when the run
-    length is not a multiple of ``eval_freq``), one CSV row each. Under ``VecNormalize`` the evaluation env's
+    length is not a multiple of ``eval_freq``), one CSV row each; none past the last step (where an on-policy
+    algorithm completes its last rollout). Under ``VecNormalize`` the evaluation env's
     statistics are synced from the training env before each evaluation (as SB3's ``EvalCallback`` does). The success
     rate is that of the ``is_success`` info at episode ends (NaN for envs that report none).
 
@@ -121,7 +122,10 @@ class EvalRecorder(BaseCallback):
 
     def _on_step(self) -> bool:
         evaluated = self.rows[-1][0] if self.rows else None
-        if self.num_timesteps == evaluated or (self.num_timesteps % self.eval_freq and self.num_timesteps != self.final_step):
+        # An on-policy algorithm finishes its last rollout past the run's length: nothing is evaluated there.
+        past_the_end = self.num_timesteps > self.final_step
+        off_schedule = self.num_timesteps % self.eval_freq and self.num_timesteps != self.final_step
+        if past_the_end or off_schedule or self.num_timesteps == evaluated:
             return True
         with self.paused():
             wall_time = self._now()

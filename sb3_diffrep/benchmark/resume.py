@@ -28,7 +28,7 @@ from typing import Any
 
 import cloudpickle
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_diffrep.benchmark.recorder import EvalRecorder
@@ -49,7 +49,7 @@ def _steps(folder: Path) -> list[int]:
 
 def save_run_checkpoint(
     folder: Path,
-    model: OffPolicyAlgorithm,
+    model: BaseAlgorithm,
     recorder: EvalRecorder,
     keep_last: int = 2,
     sessions: list[dict[str, Any]] | None = None,
@@ -87,14 +87,14 @@ class RunCheckpoint:
     path: Path
     extras: dict[str, Any]
 
-    def restore(self, env: VecEnv, eval_env: VecEnv) -> OffPolicyAlgorithm:
+    def restore(self, env: VecEnv, eval_env: VecEnv) -> BaseAlgorithm:
         """
         :param env: The run's training env, built anew
         :param eval_env: The run's evaluation env, built anew (its state is restored in place)
         :return: The model, ready for ``learn(remaining, reset_num_timesteps=False)``
         """
         model = load_checkpoint(self.path, env=env)
-        assert isinstance(model, OffPolicyAlgorithm)
+        assert isinstance(model, BaseAlgorithm)
         if self.extras["eval_env"]["captured"]:
             restore_env_state(eval_env, self.extras["eval_env"])
         return model
@@ -138,7 +138,7 @@ class RunCheckpointCallback(BaseCallback):
         if self.num_timesteps < self._next_save:
             return
         with self.recorder.paused():
-            assert isinstance(self.model, OffPolicyAlgorithm)
+            assert isinstance(self.model, BaseAlgorithm)
             save_run_checkpoint(self.folder, self.model, self.recorder, sessions=self.sessions)
         self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
 

@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -50,7 +51,7 @@ class PreparedRun:
     kwargs: dict[str, Any]
     seed: int
 
-    def new_model(self) -> OffPolicyAlgorithm:
+    def new_model(self) -> BaseAlgorithm:
         """:return: The model, built and seeded"""
         return self.label.algorithm_class(self.entry.policy, self.env, seed=self.seed, **self.kwargs)
 
@@ -70,8 +71,8 @@ def prepare_run(label: Label, env_id: str, seed: int, steps: int, overrides: dic
     The label's entry with the task definition of the shipped entry (:func:`~sb3_diffrep.benchmark.config.task_entry`),
     preprocessed as the zoo does (:class:`~sb3_diffrep.benchmark.config.ZooEntry`); the label's dropped
     arguments and ``policy_kwargs`` keys, then the label's and the caller's overrides. Short budgets: the warm-up
-    (``learning_starts``) is capped at a quarter of the run and the buffer at the run's length, for every algorithm
-    alike.
+    (``learning_starts``) is capped at a quarter of the run and the buffer at the run's length, for every off-policy
+    algorithm alike (an on-policy one, RecurrentPPO, takes its entry as it is).
 
     :param label: What to train
     :param env_id: Gymnasium id
@@ -80,20 +81,21 @@ def prepare_run(label: Label, env_id: str, seed: int, steps: int, overrides: dic
     :param overrides: Constructor arguments over the label's
     :return: The prepared run
     """
-    entry = ZooEntry(label.algo, env_id, task_entry(label.raw_entry(env_id), env_id), n_timesteps=steps)
+    entry = ZooEntry(label.algo, env_id, task_entry(label.raw_entry(env_id), env_id, label.task), n_timesteps=steps)
     env, eval_env = make_run_envs(entry, seed)
     kwargs = {key: value for key, value in entry.model_kwargs(env).items() if key not in label.drop_keys}
     if label.drop_policy_kwargs and kwargs.get("policy_kwargs"):
         kwargs["policy_kwargs"] = {k: v for k, v in kwargs["policy_kwargs"].items() if k not in label.drop_policy_kwargs}
     kwargs = merge_kwargs(merge_kwargs(kwargs, label.overrides), overrides or {})
-    kwargs["learning_starts"] = min(kwargs.get("learning_starts", 100), max(steps // 4, 1))
-    kwargs["buffer_size"] = min(kwargs.get("buffer_size", 1_000_000), steps)
+    if issubclass(label.algorithm_class, OffPolicyAlgorithm):
+        kwargs["learning_starts"] = min(kwargs.get("learning_starts", 100), max(steps // 4, 1))
+        kwargs["buffer_size"] = min(kwargs.get("buffer_size", 1_000_000), steps)
     return PreparedRun(label, entry, env, eval_env, kwargs, seed)
 
 
 def build_run(
     label: Label, env_id: str, seed: int, steps: int, overrides: dict[str, Any] | None = None
-) -> tuple[OffPolicyAlgorithm, VecEnv, ZooEntry]:
+) -> tuple[BaseAlgorithm, VecEnv, ZooEntry]:
     """
     :return: ``(model, eval_env, entry)`` of a new run (see :func:`prepare_run`)
     """

@@ -67,7 +67,10 @@ def save_checkpoint(model: BaseAlgorithm, path: str | os.PathLike) -> Path:
             "a resumed run continues the episode in progress only where it was captured",
             stacklevel=2,
         )
-    members[STATE] = cloudpickle.dumps({"rng": _rng_state(model), "env": env_state})
+    # RecurrentPPO keeps the LSTM states of the episodes in progress out of its saved data and zeroes them in
+    # _setup_model (which load calls): they travel here, so a resumed rollout goes on with the same memory.
+    lstm_states = getattr(model, "_last_lstm_states", None)
+    members[STATE] = cloudpickle.dumps({"rng": _rng_state(model), "env": env_state, "lstm_states": lstm_states})
     info = {
         "algorithm": f"{type(model).__module__}.{type(model).__qualname__}",
         "num_timesteps": int(model.num_timesteps),
@@ -104,5 +107,15 @@ def load_checkpoint(path: str | os.PathLike, env: gym.Env | VecEnv | str | None 
     elif model.env is not None:
         # The episode in progress cannot be continued: start new episodes.
         model._last_obs = None  # type: ignore[assignment]
+    if state.get("lstm_states") is not None:
+        model._last_lstm_states = _to_device(state["lstm_states"], model.device)  # type: ignore[attr-defined]
     _set_rng_state(model, state["rng"])
     return model
+
+
+def _to_device(states: Any, device: th.device) -> Any:
+    """:return: ``states`` (tensors in nested named tuples, as RecurrentPPO's ``RNNStates``) moved to ``device``"""
+    if isinstance(states, th.Tensor):
+        return states.to(device)
+    items = [_to_device(item, device) for item in states]
+    return type(states)(*items) if hasattr(states, "_fields") else type(states)(items)
