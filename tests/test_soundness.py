@@ -16,7 +16,7 @@ from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
-from sb3_diffrep import DiffRepSAC
+from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
 from sb3_diffrep.benchmark import zoo_entry
 from sb3_diffrep.diffrep_sac import DiffRepSACPolicy
 from sb3_diffrep.common.torch_layers import TanhRescale
@@ -315,10 +315,27 @@ def test_load_model_saved_by_0_1():
     actions, _ = model.predict(obs, deterministic=True)
     np.testing.assert_array_equal(actions, np.load(DATA / "diffrep_sac_0.1.0_pendulum_actions.npy"))
     q_values = th.cat(model.critic(th.as_tensor(obs), th.as_tensor(actions)), 1).detach().numpy()
-    np.testing.assert_array_equal(q_values, np.load(DATA / "diffrep_sac_0.1.0_pendulum_q.npy"))
+    # float32 matrix products round differently on other CPUs (an EPYC gives 3e-8 off the saving machine's values)
+    np.testing.assert_allclose(q_values, np.load(DATA / "diffrep_sac_0.1.0_pendulum_q.npy"), rtol=1e-5, atol=1e-6)
     model.learn(60, reset_num_timesteps=False)
     with pytest.warns(DeprecationWarning):
         assert model.noise_schedule_name == "vp"
+
+
+@pytest.mark.parametrize(
+    "name, algorithm", [("diffrep_sac_0.2.0_pendulum", DiffRepSAC), ("diffrep_crossq_0.2.0_pendulum", DiffRepCrossQ)]
+)
+def test_load_model_saved_by_0_2(name, algorithm):
+    # saved by 0.2.0 before the core was restructured (#26): tiny networks, Pendulum-v1, 300 steps (DiffRepSAC with
+    # psi_target_mode="ema_next" and critic_trains_psi=True); actions and Q values on fixed observations
+    model = algorithm.load(DATA / f"{name}.zip", env="Pendulum-v1")
+    obs = np.linspace(-1, 1, 9, dtype=np.float32).reshape(3, 3)
+    actions, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(actions, np.load(DATA / f"{name}_actions.npy"), rtol=1e-5, atol=1e-6)
+    model.policy.set_training_mode(False)
+    q_values = th.cat(model.critic(th.as_tensor(obs), th.as_tensor(actions)), 1).detach().numpy()
+    np.testing.assert_allclose(q_values, np.load(DATA / f"{name}_q.npy"), rtol=1e-5, atol=1e-6)  # CPU rounding
+    model.learn(60, reset_num_timesteps=False)
 
 
 def test_policy_only_save_with_a_representation_lr_schedule(tmp_path):
