@@ -8,6 +8,10 @@ Refactors must not change what is learned: run this before and after a change an
     python scripts/param_fingerprint.py --steps 300 > before.txt
     ... change the code ...
     python scripts/param_fingerprint.py --steps 300 | diff before.txt -
+
+``tests/data/param_fingerprints_0.2.0.txt`` holds the digests of 0.2.0 (before the core restructuring, #26) at 300
+steps, sorted, with torch 2.13.0+cpu on an AMD EPYC with one torch thread: on such a machine,
+``python scripts/param_fingerprint.py | sort | diff tests/data/param_fingerprints_0.2.0.txt -`` prints nothing.
 """
 
 from __future__ import annotations
@@ -36,7 +40,9 @@ def bit_flipping() -> BitFlippingEnv:
 
 
 def fake_images() -> FakeImageEnv:
-    return FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=False)
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=False)
+    env.observation_space.seed(0)  # its observations are samples of the space, which the model's seed does not seed
+    return env
 
 
 #: name → (algorithm, policy, env id or env factory, keyword arguments)
