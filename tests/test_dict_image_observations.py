@@ -110,7 +110,7 @@ def test_copy_follows_the_online_encoder_and_the_representation_trains_the_encod
     model.train(gradient_steps=1, batch_size=16)
     for old, new, current in zip(before, copied.parameters(), online.parameters(), strict=True):
         th.testing.assert_close(new, 0.5 * old + 0.5 * current.detach())
-    losses = model._representation_losses(model.replay_buffer.sample(16))
+    losses = model.representation_learner.losses(model.replay_buffer.sample(16))
     model.representation.optimizer.zero_grad()
     losses["loss"].backward()
     assert all(param.grad is not None for param in online.parameters())

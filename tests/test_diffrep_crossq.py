@@ -12,6 +12,7 @@ from sb3_contrib.common.torch_layers import BatchRenorm1d
 
 from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
 from sb3_diffrep.benchmark import PROFILES
+from sb3_diffrep.common.algorithm import StepInputs
 from sb3_diffrep.benchmark.algorithms import ALGORITHMS
 from sb3_diffrep.benchmark.config import zoo_entry
 from sb3_diffrep.benchmark.runner import prepare_run
@@ -169,7 +170,7 @@ def test_actor_and_temperature_update_every_policy_delay_steps():
 def test_actor_step_trains_the_actor_only_and_reads_the_critic_in_eval_mode():
     model = _warm()
     before = _snapshot(model)
-    model._actor_step(model.replay_buffer.sample(32).observations, th.ones(1), defaultdict(list), 0)
+    model._actor_step(model.replay_buffer.sample(32).observations, StepInputs(th.ones(1)), defaultdict(list), 0)
     moved = _moved(before, model)
     assert moved and all(name.startswith("actor.") for name in moved)  # the actor's BatchRenorm statistics included
     assert all(p.grad is None for p in [*model.critic.parameters(), *model.representation.parameters()])

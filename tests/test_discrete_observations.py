@@ -86,7 +86,7 @@ def _mean_score_loss(model: DiffRepSAC, batches: int = 20) -> float:
     """The score loss on fixed minibatches and noise draws (seeded), without training."""
     th.manual_seed(123)
     with th.no_grad():
-        losses = [model._representation_losses(model.replay_buffer.sample(64))["score_loss"] for _ in range(batches)]
+        losses = [model.representation_learner.losses(model.replay_buffer.sample(64))["score_loss"] for _ in range(batches)]
     return float(th.stack(losses).mean())
 
 

@@ -25,7 +25,7 @@ def test_representation_update_changes_psi_but_not_critic_or_actor():
     model = _model(feature_updates=1)
     psi, heads, actor = _params(model.representation.psi), _params(model.critic), _params(model.actor)
     score_head = _params(model.representation.score_head)
-    losses = model._representation_losses(model.replay_buffer.sample(32))
+    losses = model.representation_learner.losses(model.replay_buffer.sample(32))
     model.representation.optimizer.zero_grad()
     losses["loss"].backward()
     model.representation.optimizer.step()
@@ -116,7 +116,7 @@ def test_train_restores_requires_grad(options):
 
 
 def test_frozen_actor_loss_gives_the_same_actor_gradient():
-    from sb3_diffrep.diffrep_sac.diffrep_sac import _frozen
+    from sb3_diffrep.common.algorithm import frozen as _frozen
 
     model = _model()
     obs = th.as_tensor(model.replay_buffer.observations[:16, 0], dtype=th.float32)

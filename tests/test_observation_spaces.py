@@ -88,7 +88,7 @@ def test_image_encoder_learns_from_the_representation_and_optionally_the_critic(
     before = _params(encoder)
     model.train(gradient_steps=2, batch_size=16)  # no representation update: only the critic can move the encoder
     assert any(not th.equal(a, b) for a, b in zip(before, encoder.parameters(), strict=True)) == critic_trains_psi
-    losses = model._representation_losses(model.replay_buffer.sample(16))
+    losses = model.representation_learner.losses(model.replay_buffer.sample(16))
     model.representation.optimizer.zero_grad()
     losses["loss"].backward()
     assert all(p.grad is not None for p in encoder.parameters())

@@ -19,6 +19,7 @@ from torch import nn
 from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
 from sb3_diffrep.benchmark import zoo_entry
 from sb3_diffrep.diffrep_sac import DiffRepSACPolicy
+from sb3_diffrep.common.algorithm import StepInputs
 from sb3_diffrep.common.torch_layers import TanhRescale
 from tests.helpers import tiny_kwargs
 
@@ -241,7 +242,8 @@ def test_critic_and_actor_steps_move_only_their_networks(warm_model):
     assert _moved(critic, model.critic) and not _moved(rep, model.representation) and not _moved(actor, model.actor)
     critic = _snapshot(model.critic)
     actions_pi, log_prob = model.actor.action_log_prob(batch.observations)
-    model._actor_step(batch.observations, actions_pi, log_prob.reshape(-1, 1), th.tensor(0.1), {"actor_loss": []}, step=0)
+    inputs = StepInputs(th.tensor(0.1), actions_pi, log_prob.reshape(-1, 1))
+    model._actor_step(batch.observations, inputs, {"actor_loss": []}, step=0)
     assert _moved(actor, model.actor) and not _moved(critic, model.critic) and not _moved(rep, model.representation)
 
 
@@ -318,8 +320,6 @@ def test_load_model_saved_by_0_1():
     # float32 matrix products round differently on other CPUs (an EPYC gives 3e-8 off the saving machine's values)
     np.testing.assert_allclose(q_values, np.load(DATA / "diffrep_sac_0.1.0_pendulum_q.npy"), rtol=1e-5, atol=1e-6)
     model.learn(60, reset_num_timesteps=False)
-    with pytest.warns(DeprecationWarning):
-        assert model.noise_schedule_name == "vp"
 
 
 @pytest.mark.parametrize(

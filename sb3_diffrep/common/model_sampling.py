@@ -11,28 +11,45 @@ are therefore normalised and scaled first, and samples are mapped back with the 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_diffrep.common.diffusion_targets import DictStateTarget, DiffusionTarget, LatentTarget, StateTarget
 from sb3_diffrep.common.losses import score_from_prediction
+from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.torch_layers import evaluation_mode
 from sb3_diffrep.common.sampling import INITS, SAMPLERS, ScoreFn, sample, sampling_levels
 
-if TYPE_CHECKING:
-    from sb3_diffrep.common.representation_learning import RepresentationLearning
+
+class DiffRepModel(Protocol):
+    """What sampling reads of a Diff-SR model (``DiffRepSAC``, ``DiffRepCrossQ``: :class:`~sb3_diffrep.common.algorithm.
+    DiffRepAlgorithm`)."""
+
+    representation: Any  # ψ and the score head (DiffRepRepresentation)
+    policy: Any  # its diffusion_target, scale_action, set_training_mode
+    diffusion_schedule: NoiseSchedule
+    noise_scale: float
+    score_target: str
+    replay_buffer: ReplayBuffer | None
+    n_envs: int
+    _vec_normalize_env: VecNormalize | None
+    observation_space: spaces.Space
+    action_space: spaces.Space
+    device: th.device
+
 
 #: Transitions read from the replay buffer for the moments of ``init="moment-matched"``.
 MOMENT_SAMPLES = 4096
 
 
-def model_score_fn(model: RepresentationLearning, psi: th.Tensor) -> ScoreFn:
+def model_score_fn(model: DiffRepModel, psi: th.Tensor) -> ScoreFn:
     """
     The score function of the learned perturbed kernel for fixed conditions:
     ``∇_{s̃′} log P_β(s̃′|s,a) = score_from_prediction(h)`` with ``h = ψ(s,a)ᵀ ζ(s̃′, β)`` from the model's score head
@@ -51,7 +68,7 @@ def model_score_fn(model: RepresentationLearning, psi: th.Tensor) -> ScoreFn:
     return score_fn
 
 
-def target_moments(model: RepresentationLearning) -> tuple[th.Tensor, th.Tensor]:
+def target_moments(model: DiffRepModel) -> tuple[th.Tensor, th.Tensor]:
     """
     Mean ``m`` and covariance ``C`` of the diffusion targets (what the score model diffuses) over up to
     ``MOMENT_SAMPLES`` transitions of the replay buffer, normalised as in training; the global numpy random state
@@ -79,7 +96,7 @@ def target_moments(model: RepresentationLearning) -> tuple[th.Tensor, th.Tensor]
 
 
 def sample_next_observations(
-    model: RepresentationLearning,
+    model: DiffRepModel,
     observations: np.ndarray | dict[str, np.ndarray],
     actions: np.ndarray,
     n_samples: int = 16,
@@ -158,7 +175,7 @@ def sample_next_observations(
 
 
 def _model_inputs(
-    model: RepresentationLearning, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray
+    model: DiffRepModel, observations: np.ndarray | dict[str, np.ndarray], actions: np.ndarray
 ) -> tuple[PyTorchObs, th.Tensor]:
     """Observations normalised as in training (``VecNormalize``) and actions scaled to ``[-1, 1]``, as tensors."""
     space = model.observation_space
@@ -206,9 +223,7 @@ def _batch_size(entries: dict[str, tuple[np.ndarray, spaces.Space]]) -> int:
     return sizes.pop()
 
 
-def _to_env_units(
-    model: RepresentationLearning, target: DiffusionTarget, samples: np.ndarray
-) -> np.ndarray | dict[str, np.ndarray]:
+def _to_env_units(model: DiffRepModel, target: DiffusionTarget, samples: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
     """Split diffusion-target samples ``(B, n, S)`` into the observation's parts, reshaped and un-normalised."""
     vec_normalize = model._vec_normalize_env
     if isinstance(target, LatentTarget):

@@ -21,10 +21,7 @@ Design decisions (issue #15):
 
 from __future__ import annotations
 
-import dataclasses
-import inspect
-from collections import defaultdict
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -33,16 +30,13 @@ from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
-from torch.nn import functional as F
+from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, ReplayBufferSamples, Schedule
 
+from sb3_diffrep.common.algorithm import DiffRepAlgorithm, StepInputs
 from sb3_diffrep.common.policies import DiffRepRepresentation
-from sb3_diffrep.common.representation_learning import RepresentationLearning, frozen
+from sb3_diffrep.common.settings import DiffRepSettings
 from sb3_diffrep.common.validation import check_action_space, check_bool
 from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQCritic, DiffRepCrossQPolicy, MlpPolicy, check_observation_space
-from sb3_diffrep.diffrep_sac.settings import DiffRepSettings
-
-SelfDiffRepCrossQ = TypeVar("SelfDiffRepCrossQ", bound="DiffRepCrossQ")
 
 #: Diff-SR settings of DiffRepSAC that DiffRepCrossQ fixes, with the value it uses.
 FIXED_SETTINGS: dict[str, Any] = dict(
@@ -83,7 +77,7 @@ def _refuse(unsupported: dict[str, Any]) -> None:
             raise ValueError(f"DiffRepCrossQ does not support {name}={value!r}{allowed}: {reason}")
 
 
-class DiffRepCrossQ(RepresentationLearning, CrossQ):
+class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
     """
     Diffusion Spectral Representation (Diff-SR) with CrossQ.
 
@@ -161,6 +155,9 @@ class DiffRepCrossQ(RepresentationLearning, CrossQ):
     policy: DiffRepCrossQPolicy
     critic: DiffRepCrossQCritic  # type: ignore[assignment]
     representation: DiffRepRepresentation
+    # Fixed (FIXED_SETTINGS): CrossQ's critic loss 0.5·Σ_k MSE and temperature loss −log α·(log π + H̄).
+    critic_loss_coef = FIXED_SETTINGS["critic_loss_coef"]
+    temperature_loss = FIXED_SETTINGS["temperature_loss"]
 
     def __init__(
         self,
@@ -205,13 +202,28 @@ class DiffRepCrossQ(RepresentationLearning, CrossQ):
         _init_setup_model: bool = True,
         **unsupported: Any,
     ):
-        arguments = locals()
         _refuse(unsupported)
         user_policy_kwargs = dict(policy_kwargs or {})
         if user_policy_kwargs.get("psi_target_mode", "online") != "online":
             _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]})
-        explicit = {name: arguments[name] for name in SETTING_NAMES}
-        settings, policy_kwargs = DiffRepSettings.resolve(None, {**explicit, **FIXED_SETTINGS}, user_policy_kwargs)
+        settings, policy_kwargs = DiffRepSettings.resolve(
+            None,
+            dict(
+                feature_updates=feature_updates,
+                representation_interval=representation_interval,
+                representation_lr=representation_lr,
+                representation_pretrain_steps=representation_pretrain_steps,
+                noise_schedule=noise_schedule,
+                n_noise_levels=n_noise_levels,
+                noise_scale=noise_scale,
+                score_target=score_target,
+                reward_coef=reward_coef,
+                critic_trains_psi=critic_trains_psi,
+                exploration_epsilon=exploration_epsilon,
+                **FIXED_SETTINGS,
+            ),
+            user_policy_kwargs,
+        )
         # The algorithm reads these two (ψ is always online; the critic step routes the critic loss's gradient to ψ).
         del policy_kwargs["psi_target_mode"], policy_kwargs["critic_trains_psi"]
         check_bool("critic_trains_psi", settings.critic_trains_psi)  # DiffRepSAC's policy checks it; this one has none
@@ -227,60 +239,49 @@ class DiffRepCrossQ(RepresentationLearning, CrossQ):
             check_observation_space(env.observation_space)
         if isinstance(policy_delay, bool) or not isinstance(policy_delay, int | np.integer) or policy_delay < 1:
             raise ValueError(f"policy_delay must be an int >= 1 (1: the actor updates at every step), got {policy_delay!r}")
-        crossq_arguments = {name: arguments[name] for name in _CROSSQ_ARGUMENTS}
-        super().__init__(policy, env, **crossq_arguments, policy_kwargs=policy_kwargs, _init_setup_model=False)
-        self.__dict__.update({name: getattr(settings, name) for name in SETTING_NAMES})
-        self.check_finite = check_bool("check_finite", check_finite)
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            ent_coef=ent_coef,
+            target_entropy=target_entropy,
+            policy_delay=policy_delay,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self._store_settings(settings, check_finite)
         if _init_setup_model:
             self._setup_model()
 
-    def _setup_model(self) -> None:
-        self._detect_frame_stack()
-        super()._setup_model()
-        self._setup_representation_learning()
+    def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:
+        """α of this step (before its temperature update, as in CrossQ), detached from log α."""
+        return StepInputs(self._ent_coef(logs))
 
-    def _create_aliases(self) -> None:
-        super()._create_aliases()
-        self.representation = self.policy.representation
-
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        """
-        ``gradient_steps`` gradient steps: representation (paper Algorithm 1, line 2), critic, and every
-        ``policy_delay``-th step temperature and actor (CrossQ's order). Before the model's first step, the optional
-        pre-training of ψ (``representation_pretrain_steps``).
-
-        :param gradient_steps: Number of gradient steps
-        :param batch_size: Minibatch size of every update
-        """
-        # Train mode for every module; the BatchRenorm layers are then switched per forward pass, as in CrossQ.
-        self.policy.set_training_mode(True)
-        optimizers = [self.actor.optimizer, self.critic.optimizer]
-        if self.ent_coef_optimizer is not None:
-            optimizers += [self.ent_coef_optimizer]
-        self._update_learning_rate(optimizers)
-        representation_lr = self._update_representation_learning_rate()
-
-        logs: dict[str, list[float]] = defaultdict(list)
-        self._pretrain_representation(batch_size, logs)
-        for step in range(self._n_updates, self._n_updates + gradient_steps):
-            replay_data = self._representation_step(batch_size, logs, step)
-            if self.use_sde:
-                self.actor.reset_noise()
-            # α of this step (before its temperature update, as in CrossQ), detached from log α.
-            ent_coef = self.ent_coef_tensor if self.log_ent_coef is None else th.exp(self.log_ent_coef.detach())
-            logs["ent_coef"].append(ent_coef.item())
-            self._critic_step(replay_data, ent_coef, logs, step)
-            if (step + 1) % self.policy_delay == 0:  # CrossQ's count: its _n_updates after the increment
-                self._actor_step(replay_data.observations, ent_coef, logs, step)
-
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/representation_lr", representation_lr)
-        for key, values in logs.items():
-            self.logger.record(f"train/{key}", float(np.mean(values)))
+    def _actor_due(self, step: int) -> bool:
+        """Every ``policy_delay``-th gradient step (CrossQ's count: its ``_n_updates`` after the increment)."""
+        return (step + 1) % self.policy_delay == 0
 
     def _critic_step(
-        self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor, logs: dict[str, list[float]], step: int
+        self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor | None, logs: dict[str, list[float]], step: int
     ) -> None:
         """
         CrossQ's critic update on ψ: ``(s, a)`` and ``(s′, a′ ~ π(·|s′))`` through ψ and the heads in one forward pass
@@ -293,6 +294,7 @@ class DiffRepCrossQ(RepresentationLearning, CrossQ):
         :param logs: Where to append the loss
         :param step: Gradient step (over the run), for error messages
         """
+        assert ent_coef is not None
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
         batch_size = replay_data.actions.shape[0]
         with th.no_grad():
@@ -310,81 +312,26 @@ class DiffRepCrossQ(RepresentationLearning, CrossQ):
             next_q_values, _ = th.min(next_q_values.detach(), dim=1, keepdim=True)
             next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
             target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
-        critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values.T[..., None])
-        assert isinstance(critic_loss, th.Tensor)
+        critic_loss = self._q_loss(current_q_values.T[..., None], target_q_values)  # CrossQ's 0.5·Σ_k MSE
         logs["critic_loss"].append(self._check_loss("critic_loss", critic_loss.item(), step))
-        self.critic.optimizer.zero_grad()
-        if self.critic_trains_psi:
-            self.representation.optimizer.zero_grad()  # grads set to None: only ψ receives one from this loss
-        critic_loss.backward()
-        self.critic.optimizer.step()
-        if self.critic_trains_psi:
-            self.representation.optimizer.step()
+        self._apply_critic_loss(critic_loss)
 
-    def _actor_step(self, observations: PyTorchObs, ent_coef: th.Tensor, logs: dict[str, list[float]], step: int) -> None:
+    def _actor_step(self, observations: PyTorchObs, inputs: StepInputs, logs: dict[str, list[float]], step: int) -> None:
         """
         CrossQ's temperature and actor updates: ``a_π ~ π(·|s)`` with the actor's BatchRenorm layers in training mode,
         ``J(α) = −E[log α · (log π + H̄)]``, then ``J(π) = E[α log π − min_k Q_k(ψ(s, a_π))]`` with the critic's
         BatchRenorm layers in eval mode; ψ and the heads are frozen for this backward pass (only the actor is stepped).
 
         :param observations: s of the minibatch
-        :param ent_coef: α of this step
+        :param inputs: α of this step
         :param logs: Where to append the losses
         :param step: Gradient step (over the run), for error messages
         """
+        assert inputs.ent_coef is not None
         self.actor.set_bn_training_mode(True)
         actions_pi, log_prob = self._actor_action_log_prob(observations, step)
         log_prob = log_prob.reshape(-1, 1)
         self.actor.set_bn_training_mode(False)
-        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-            assert isinstance(self.target_entropy, float)
-            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-            logs["ent_coef_loss"].append(self._check_loss("ent_coef_loss", ent_coef_loss.item(), step))
-            self.ent_coef_optimizer.zero_grad()
-            ent_coef_loss.backward()
-            self.ent_coef_optimizer.step()
+        self._temperature_step(log_prob, logs, step)
         self.critic.set_bn_training_mode(False)
-        with frozen([self.critic, self.critic.psi]):
-            q_values_pi = th.cat(self.critic(observations, actions_pi), dim=1)
-        min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
-        actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
-        logs["actor_loss"].append(self._check_loss("actor_loss", actor_loss.item(), step))
-        self.actor.optimizer.zero_grad()
-        actor_loss.backward()
-        self.actor.optimizer.step()
-
-    def learn(
-        self: SelfDiffRepCrossQ,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "DiffRepCrossQ",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfDiffRepCrossQ:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "representation", "diffusion_schedule"]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts, saved_pytorch_variables = super()._get_torch_save_params()
-        state_dicts.append("representation.optimizer")
-        return state_dicts, saved_pytorch_variables
-
-
-#: The Diff-SR settings DiffRepCrossQ takes (DiffRepSAC's, less those it fixes: :data:`FIXED_SETTINGS`).
-SETTING_NAMES = tuple(field.name for field in dataclasses.fields(DiffRepSettings) if field.name not in FIXED_SETTINGS)
-#: Arguments that DiffRepCrossQ passes on to CrossQ unchanged.
-_CROSSQ_ARGUMENTS = tuple(
-    name
-    for name in inspect.signature(CrossQ.__init__).parameters
-    if name not in ("self", "policy", "env", "policy_kwargs", "_init_setup_model")
-)
+        self._soft_actor_update(observations, actions_pi, log_prob, inputs.ent_coef, logs, step)

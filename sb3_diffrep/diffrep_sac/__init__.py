@@ -7,7 +7,7 @@ from sb3_diffrep.diffrep_sac.policies import (
     MlpPolicy,
     MultiInputPolicy,
 )
-from sb3_diffrep.diffrep_sac.variants import REFERENCE_SAC_KWARGS, VARIANTS
+from sb3_diffrep.common.variants import REFERENCE_SAC_KWARGS, VARIANTS
 
 __all__ = [
     "REFERENCE_SAC_KWARGS",

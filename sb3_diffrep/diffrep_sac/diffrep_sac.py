@@ -2,29 +2,23 @@
 
 from __future__ import annotations
 
-import dataclasses
-import inspect
-import warnings
-from collections import defaultdict
-from typing import Any, ClassVar, TypeVar, cast
+from typing import Any, ClassVar, cast
 
-import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from stable_baselines3.sac import SAC
-from torch.nn import functional as F
 
+from sb3_diffrep.common.algorithm import DiffRepAlgorithm, StepInputs
 from sb3_diffrep.common.bonus import EllipticalBonus
 from sb3_diffrep.common.losses import orthonormality_regularizer
-from sb3_diffrep.common.noise_schedules import NoiseSchedule
-from sb3_diffrep.common.representation_learning import FiniteCheckingBuffer, RepresentationLearning, frozen
 from sb3_diffrep.common.rff import RFFHead
-from sb3_diffrep.common.validation import check_action_space, check_bool, check_fraction
+from sb3_diffrep.common.settings import DiffRepSettings
+from sb3_diffrep.common.validation import check_action_space, check_fraction
 from sb3_diffrep.diffrep_sac.policies import (
     CnnPolicy,
     DiffRepCritic,
@@ -34,13 +28,6 @@ from sb3_diffrep.diffrep_sac.policies import (
     MultiInputPolicy,
     PsiNetwork,
 )
-from sb3_diffrep.diffrep_sac.settings import DiffRepSettings
-
-SelfDiffRepSAC = TypeVar("SelfDiffRepSAC", bound="DiffRepSAC")
-
-# The names these had when they were defined here (moved to sb3_diffrep.common.representation_learning).
-_frozen = frozen
-_FiniteCheckingBuffer = FiniteCheckingBuffer
 
 
 def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchObs:
@@ -52,7 +39,7 @@ def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchO
     return th.cat([first, second])
 
 
-class DiffRepSAC(RepresentationLearning, SAC):
+class DiffRepSAC(DiffRepAlgorithm, SAC):
     """
     Diffusion Spectral Representation (Diff-SR, "Diff-Rep") with Soft Actor-Critic.
 
@@ -94,7 +81,7 @@ class DiffRepSAC(RepresentationLearning, SAC):
     :param sde_sample_freq: Sample a new noise matrix every n steps when using gSDE (-1: once per rollout)
     :param use_sde_at_warmup: Whether to use gSDE instead of uniform sampling during the warm up phase
     :param variant: ``None`` (library defaults), ``"neurips2024"`` or ``"spectral2025"``: a reference configuration
-        of all Diff-SR settings below and of the network sizes (see :mod:`sb3_diffrep.diffrep_sac.variants`).
+        of all Diff-SR settings below and of the network sizes (see :mod:`sb3_diffrep.common.variants`).
         Arguments passed explicitly (not ``None``) override the variant.
     :param feature_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
         (int >= 0; 0 freezes ψ). Default 1 (2024 code: 4)
@@ -161,7 +148,6 @@ class DiffRepSAC(RepresentationLearning, SAC):
     critic_target: DiffRepCritic  # type: ignore[assignment]
     representation: DiffRepRepresentation
     psi_target: PsiNetwork | None
-    diffusion_schedule: NoiseSchedule
 
     def __init__(
         self,
@@ -217,34 +203,82 @@ class DiffRepSAC(RepresentationLearning, SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        arguments = locals()
-        explicit = {name: arguments[name] for name in _SETTING_NAMES}
-        settings, policy_kwargs = DiffRepSettings.resolve(variant, explicit, policy_kwargs)
+        settings, policy_kwargs = DiffRepSettings.resolve(
+            variant,
+            dict(
+                feature_updates=feature_updates,
+                representation_interval=representation_interval,
+                representation_lr=representation_lr,
+                representation_pretrain_steps=representation_pretrain_steps,
+                noise_schedule=noise_schedule,
+                n_noise_levels=n_noise_levels,
+                noise_scale=noise_scale,
+                score_target=score_target,
+                reward_coef=reward_coef,
+                ortho_coef=ortho_coef,
+                psi_target_mode=psi_target_mode,
+                psi_tau=psi_tau,
+                critic_trains_psi=critic_trains_psi,
+                exploration_epsilon=exploration_epsilon,
+                ucb_coef=ucb_coef,
+                critic_loss_coef=critic_loss_coef,
+                temperature_loss=temperature_loss,
+            ),
+            policy_kwargs,
+        )
         if env is not None:
             # Make the env here (as SB3 would) to give a clear error for unsupported action spaces.
             env = maybe_make_env(env, verbose)
             check_action_space(env.action_space)
-        sac_arguments = {name: arguments[name] for name in _SAC_ARGUMENTS}
-        super().__init__(policy, env, **sac_arguments, policy_kwargs=policy_kwargs, _init_setup_model=False)
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
         self.variant = variant
-        self.__dict__.update({name: getattr(settings, name) for name in _SETTING_NAMES})
+        self._store_settings(settings, check_finite)
+        self.ortho_coef = settings.ortho_coef
+        self.psi_target_mode = settings.psi_target_mode
         self.psi_tau: float = tau if settings.psi_tau is None else settings.psi_tau
+        self.ucb_coef = settings.ucb_coef
+        self.critic_loss_coef = settings.critic_loss_coef
+        self.temperature_loss = settings.temperature_loss
         self.encoder_tau = check_fraction("encoder_tau", encoder_tau)
         # Checked by EllipticalBonus when the bonus is built (ucb_coef > 0).
         self.ucb_regularization = ucb_regularization
         self.ucb_momentum = ucb_momentum
         self.ucb_update_interval = ucb_update_interval
         self.ucb_bonus: EllipticalBonus | None = None
-        self.check_finite = check_bool("check_finite", check_finite)
         if _init_setup_model:
             self._setup_model()
 
     def _setup_model(self) -> None:
-        # Models saved by 0.1 kept the schedule's name apart from the (unsaved) schedule object.
-        self.noise_schedule = self.__dict__.pop("noise_schedule_name", self.noise_schedule)
-        self._detect_frame_stack()
         super()._setup_model()
-        self._setup_representation_learning()
         self.ucb_bonus = None
         if self.ucb_coef > 0:
             self.ucb_bonus = EllipticalBonus(
@@ -257,7 +291,6 @@ class DiffRepSAC(RepresentationLearning, SAC):
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
-        self.representation = self.policy.representation
         self.psi_target = self.policy.psi_target
         # ψ is batched over (s, a) and (s′, a′) unless it normalises over its batch (a BatchNorm in a custom extractor).
         self._batch_psi = not any(
@@ -274,69 +307,27 @@ class DiffRepSAC(RepresentationLearning, SAC):
         self._encoder_stats = [stat for online, _ in pairs for stat in get_parameters_by_name(online, ["running_"])]
         self._target_encoder_stats = [stat for _, copied in pairs for stat in get_parameters_by_name(copied, ["running_"])]
 
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        """
-        ``gradient_steps`` Diff-SR gradient steps (paper Algorithm 1, lines 2–5): representation, temperature, critic,
-        actor, targets.
-
-        :param gradient_steps: Number of gradient steps
-        :param batch_size: Minibatch size of every update
-        """
-        self.policy.set_training_mode(True)
-        optimizers = [self.actor.optimizer, self.critic.optimizer]
-        if self.ent_coef_optimizer is not None:
-            optimizers += [self.ent_coef_optimizer]
-        self._update_learning_rate(optimizers)
-        representation_lr = self._update_representation_learning_rate()
-
-        logs: dict[str, list[float]] = defaultdict(list)
-        self._pretrain_representation(batch_size, logs)
-        for step in range(self._n_updates, self._n_updates + gradient_steps):
-            replay_data = self._representation_step(batch_size, logs, step)
-            if self.use_sde:
-                self.actor.reset_noise()
-            actions_pi, log_prob = self._actor_action_log_prob(replay_data.observations, step)
-            log_prob = log_prob.reshape(-1, 1)
-            ent_coef = self._entropy_coefficient_step(log_prob, logs, step)
-            self._critic_step(replay_data, ent_coef, logs, step)
-            self._actor_step(replay_data.observations, actions_pi, log_prob, ent_coef, logs, step)
-            if step % self.target_update_interval == 0:  # counted over the whole run
-                self._update_targets()
-
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/representation_lr", representation_lr)
-        for key, values in logs.items():
-            self.logger.record(f"train/{key}", float(np.mean(values)))
+    def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:
+        """SAC's order: ``a_π ~ π(·|s)`` and the temperature update before the critic."""
+        actions_pi, log_prob = self._actor_action_log_prob(replay_data.observations, step)
+        log_prob = log_prob.reshape(-1, 1)
+        return StepInputs(self._entropy_coefficient_step(log_prob, logs, step), actions_pi, log_prob)
 
     def _entropy_coefficient_step(self, log_prob: th.Tensor, logs: dict[str, list[float]], step: int = 0) -> th.Tensor:
         """
-        SAC's temperature update (before the critic, as in SB3): ``J(α) = −E[log α · (log π + H̄)]``, or the 2024
-        code's ``E[α · (−log π − H̄)]`` with ``temperature_loss="alpha"``.
+        SAC's temperature update (before the critic, as in SB3; see ``_temperature_step``).
 
         :param log_prob: ``log π(a_π|s)`` of the minibatch, shape ``(B, 1)``
         :param logs: Where to append ``ent_coef`` / ``ent_coef_loss``
         :param step: Gradient step (over the run), for error messages
         :return: The (detached) entropy coefficient α to use in this step
         """
-        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
-            logs["ent_coef"].append(self.ent_coef_tensor.item())
-            return self.ent_coef_tensor
-        ent_coef = th.exp(self.log_ent_coef.detach())
-        assert isinstance(self.target_entropy, float)
-        if self.temperature_loss == "alpha":
-            ent_coef_loss = (th.exp(self.log_ent_coef) * (-log_prob - self.target_entropy).detach()).mean()
-        else:
-            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-        logs["ent_coef"].append(ent_coef.item())
-        logs["ent_coef_loss"].append(self._check_loss("ent_coef_loss", ent_coef_loss.item(), step))
-        self.ent_coef_optimizer.zero_grad()
-        ent_coef_loss.backward()
-        self.ent_coef_optimizer.step()
+        ent_coef = self._ent_coef(logs)
+        self._temperature_step(log_prob, logs, step)
         return ent_coef
 
     def _critic_step(
-        self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor, logs: dict[str, list[float]], step: int
+        self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor | None, logs: dict[str, list[float]], step: int
     ) -> None:
         """
         Critic update: ``Q_k = w_kᵀ φ_k(s,a) + b_k`` with ``φ_k = ELU(W_k RFF_k(ψ(s,a)))`` regressed on the soft Bellman
@@ -348,6 +339,7 @@ class DiffRepSAC(RepresentationLearning, SAC):
         :param logs: Where to append the losses
         :param step: Gradient step (over the run), for error messages
         """
+        assert ent_coef is not None
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
         with th.no_grad():
             next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, step)
@@ -369,21 +361,14 @@ class DiffRepSAC(RepresentationLearning, SAC):
             next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
             next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
             target_q_values = rewards + (1 - replay_data.dones) * discounts * next_q_values
-        critic_loss = self.critic_loss_coef * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
-        assert isinstance(critic_loss, th.Tensor)
+        critic_loss = self._q_loss(current_q_values, target_q_values)
         logs["critic_loss"].append(self._check_loss("critic_loss", critic_loss.item(), step))
         if self.ortho_coef > 0:
             ortho_loss = sum(orthonormality_regularizer(pre) for _, pre in head_outputs)
             assert isinstance(ortho_loss, th.Tensor)
             logs["ortho_loss"].append(self._check_loss("ortho_loss", ortho_loss.item(), step))
             critic_loss = critic_loss + self.ortho_coef * ortho_loss
-        self.critic.optimizer.zero_grad()
-        if self.critic_trains_psi:
-            self.representation.optimizer.zero_grad()  # grads set to None: only ψ receives one from this loss
-        critic_loss.backward()
-        self.critic.optimizer.step()
-        if self.critic_trains_psi:
-            self.representation.optimizer.step()
+        self._apply_critic_loss(critic_loss)
 
     def _critic_psi(self, replay_data: ReplayBufferSamples, next_actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -408,35 +393,14 @@ class DiffRepSAC(RepresentationLearning, SAC):
             next_psi = self.critic_target.psi(replay_data.next_observations, next_actions)
         return psi, next_psi
 
-    def _actor_step(
-        self,
-        observations: PyTorchObs,
-        actions_pi: th.Tensor,
-        log_prob: th.Tensor,
-        ent_coef: th.Tensor,
-        logs: dict[str, list[float]],
-        step: int,
-    ) -> None:
-        """
-        SAC's actor update through ``Q(s, a_π(s)) = heads(ψ(s, a_π(s)))``: the gradient reaches the action through ψ,
-        but only the actor is stepped, so ψ and the heads are frozen for this backward pass (SB3's SAC computes and
-        discards their gradients).
+    def _actor_step(self, observations: PyTorchObs, inputs: StepInputs, logs: dict[str, list[float]], step: int) -> None:
+        """SAC's actor update on this step's ``a_π`` (see ``_soft_actor_update``)."""
+        assert inputs.actions_pi is not None and inputs.log_prob is not None and inputs.ent_coef is not None
+        self._soft_actor_update(observations, inputs.actions_pi, inputs.log_prob, inputs.ent_coef, logs, step)
 
-        :param observations: s of the minibatch
-        :param actions_pi: ``a_π ~ π(·|s)`` (with gradient)
-        :param log_prob: ``log π(a_π|s)``, shape ``(B, 1)``
-        :param ent_coef: α
-        :param logs: Where to append the loss
-        :param step: Gradient step (over the run), for error messages
-        """
-        with frozen([self.critic, self.critic.psi]):
-            q_values_pi = th.cat(self.critic(observations, actions_pi), dim=1)
-        min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
-        actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
-        logs["actor_loss"].append(self._check_loss("actor_loss", actor_loss.item(), step))
-        self.actor.optimizer.zero_grad()
-        actor_loss.backward()
-        self.actor.optimizer.step()
+    def _targets_due(self, step: int) -> bool:
+        """Every ``target_update_interval``-th gradient step, counted over the whole run."""
+        return step % self.target_update_interval == 0
 
     def _update_targets(self) -> None:
         """
@@ -452,30 +416,10 @@ class DiffRepSAC(RepresentationLearning, SAC):
             polyak_update(self._encoder_params, self._target_encoder_params, self.encoder_tau)
             polyak_update(self._encoder_stats, self._target_encoder_stats, 1.0)
 
-    def learn(
-        self: SelfDiffRepSAC,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "DiffRepSAC",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfDiffRepSAC:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(),
-            "representation",
             "psi_target",
-            "diffusion_schedule",
             "ucb_bonus",
             "_psi_stats",
             "_psi_target_stats",
@@ -487,22 +431,6 @@ class DiffRepSAC(RepresentationLearning, SAC):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, saved_pytorch_variables = super()._get_torch_save_params()
-        state_dicts.append("representation.optimizer")
         if self.ucb_bonus is not None:
             state_dicts.append("ucb_bonus")
         return state_dicts, saved_pytorch_variables
-
-    @property
-    def noise_schedule_name(self) -> str:
-        """Deprecated name of ``noise_schedule`` (the schedule object is ``diffusion_schedule``)."""
-        warnings.warn("DiffRepSAC.noise_schedule_name is deprecated: use noise_schedule", DeprecationWarning, stacklevel=2)
-        return self.noise_schedule
-
-
-_SETTING_NAMES = frozenset(field.name for field in dataclasses.fields(DiffRepSettings))
-#: Arguments that DiffRepSAC passes on to SAC unchanged.
-_SAC_ARGUMENTS = tuple(
-    name
-    for name in inspect.signature(SAC.__init__).parameters
-    if name not in ("self", "policy", "env", "policy_kwargs", "_init_setup_model")
-)

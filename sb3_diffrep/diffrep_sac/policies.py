@@ -29,7 +29,7 @@ from sb3_diffrep.common.policies import (
 from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.common.torch_layers import TanhRescale, orthogonal_init
 from sb3_diffrep.common.validation import check_action_space, check_arch, check_bool, check_choice, check_positive_int
-from sb3_diffrep.diffrep_sac.settings import PSI_TARGET_MODES
+from sb3_diffrep.common.settings import PSI_TARGET_MODES
 
 __all__ = [
     "PSI_TARGET_MODES",

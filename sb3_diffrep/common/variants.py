@@ -1,5 +1,5 @@
 """
-Named configurations of DiffRepSAC.
+Named configurations of the Diff-SR settings (``DiffRepSAC(..., variant=NAME)``), and their library defaults.
 
 The two public Diff-SR code bases disagree on most representation settings (see the README, "Reference
 configurations"). Each is available as one argument, ``DiffRepSAC(..., variant=NAME)``. Anything the user passes
@@ -140,21 +140,3 @@ REFERENCE_SAC_KWARGS: dict[str, dict[str, Any]] = {
     "neurips2024": dict(learning_starts=25_000, ent_coef="auto_0.1", target_update_interval=2, batch_size=256, gamma=0.99),
     "spectral2025": dict(learning_starts=5_000, batch_size=512, gamma=0.99, tau=0.005),
 }
-
-
-def resolve_variant(
-    variant: str | None, explicit: dict[str, Any], policy_kwargs: dict[str, Any] | None
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """
-    Deprecated: use :meth:`sb3_diffrep.diffrep_sac.settings.DiffRepSettings.resolve`.
-
-    :return: ``(algorithm_kwargs, policy_kwargs)``, fully resolved
-    """
-    import dataclasses
-    import warnings
-
-    from sb3_diffrep.diffrep_sac.settings import DiffRepSettings
-
-    warnings.warn("resolve_variant is deprecated: use DiffRepSettings.resolve", DeprecationWarning, stacklevel=2)
-    settings, resolved = DiffRepSettings.resolve(variant, explicit, policy_kwargs)
-    return dataclasses.asdict(settings), resolved

@@ -1,6 +1,6 @@
 """
-The Diff-SR settings of ``DiffRepSAC`` (and of ``DiffRepCrossQ``, which fixes some of them), resolved (explicit
-argument > ``policy_kwargs`` entry > variant > library default) and validated in one place.
+The Diff-SR settings of every Diff-SR algorithm (``DiffRepSAC``; ``DiffRepCrossQ`` fixes some of them), resolved
+(explicit argument > ``policy_kwargs`` entry > variant > library default) and validated in one place.
 
 Settings that a building block receives and checks itself when the model is built are not checked again here:
 the noise schedule and its level count, ``noise_scale`` and the UCB constants (:mod:`sb3_diffrep.common`), and the
@@ -18,15 +18,22 @@ import numpy as np
 from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_diffrep.common.losses import SCORE_TARGETS
-from sb3_diffrep.common.representation_learning import check_pretrain_steps
 from sb3_diffrep.common.validation import check_choice, check_coefficient, check_fraction, check_positive
-from sb3_diffrep.diffrep_sac.variants import LIBRARY_DEFAULTS, VARIANTS
+from sb3_diffrep.common.variants import LIBRARY_DEFAULTS, VARIANTS
 
 PSI_TARGET_MODES = ("online", "ema_next", "ema")
 TEMPERATURE_LOSSES = ("log_alpha", "alpha")
 
 #: ``DiffRepSAC`` arguments that the policy needs too: they are passed on through ``policy_kwargs``.
 POLICY_SETTINGS = ("psi_target_mode", "critic_trains_psi", "representation_lr")
+
+
+def _check_count(name: str, value: Any, minimum: int, meaning: str = "") -> int:
+    """:return: ``value`` as an int if it is an int ``>= minimum``; raise a ``ValueError`` naming ``name`` otherwise"""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        hint = f" ({meaning})" if meaning else ""
+        raise ValueError(f"{name} must be an int >= {minimum}{hint}, got {value!r}")
+    return int(value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,18 +62,16 @@ class DiffRepSettings:
     temperature_loss: str
 
     def __post_init__(self) -> None:
-        updates = self.feature_updates
-        if isinstance(updates, bool) or not isinstance(updates, int | np.integer) or updates < 0:
-            raise ValueError(f"feature_updates must be an int >= 0, got {updates!r}")
-        interval = self.representation_interval
-        if isinstance(interval, bool) or not isinstance(interval, int | np.integer) or interval < 1:
-            raise ValueError(f"representation_interval must be an int >= 1 (1: every gradient step), got {interval!r}")
         if not callable(self.representation_lr):
             check_positive("representation_lr", self.representation_lr, "a finite float > 0 or a schedule")
         checked: dict[str, Any] = dict(
-            feature_updates=int(updates),
-            representation_pretrain_steps=check_pretrain_steps(self.representation_pretrain_steps),
-            representation_interval=int(interval),
+            feature_updates=_check_count("feature_updates", self.feature_updates, 0),
+            representation_pretrain_steps=_check_count(
+                "representation_pretrain_steps", self.representation_pretrain_steps, 0, "0: no pre-training"
+            ),
+            representation_interval=_check_count(
+                "representation_interval", self.representation_interval, 1, "1: every gradient step"
+            ),
             score_target=check_choice("score_target", self.score_target, SCORE_TARGETS),
             reward_coef=check_coefficient("reward_coef", self.reward_coef),
             ortho_coef=check_coefficient("ortho_coef", self.ortho_coef),
@@ -89,7 +94,7 @@ class DiffRepSettings:
         ``policy_kwargs`` are merged over the variant's network settings in the same way (see
         :func:`resolve_policy_kwargs`), and receive the shared settings.
 
-        :param variant: ``None`` (library defaults) or a key of :data:`~sb3_diffrep.diffrep_sac.variants.VARIANTS`
+        :param variant: ``None`` (library defaults) or a key of :data:`~sb3_diffrep.common.variants.VARIANTS`
         :param explicit: Diff-SR arguments as passed to ``DiffRepSAC`` (``None``: not set)
         :param policy_kwargs: ``policy_kwargs`` as passed
         :return: ``(settings, policy_kwargs)``, fully resolved

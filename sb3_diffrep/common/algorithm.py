@@ -1,0 +1,533 @@
+"""
+The core every Diff-SR algorithm shares: :class:`DiffRepAlgorithm`, the base to put before an SB3 off-policy algorithm
+(``class DiffRepSAC(DiffRepAlgorithm, SAC)``). It holds the Diff-SR settings (resolved once by
+:class:`~sb3_diffrep.common.settings.DiffRepSettings`), owns the :class:`~sb3_diffrep.common.representation_learner.
+RepresentationLearner`, and runs the gradient step of paper Algorithm 1 as a template (:meth:`DiffRepAlgorithm.train`):
+
+1. the representation update (``feature_updates`` score-matching updates on fresh minibatches, line 2);
+2. what the actor-critic update needs before the critic (:meth:`~DiffRepAlgorithm._step_inputs`: SAC's action sample
+   and temperature update, CrossQ's temperature);
+3. the critic update on ``Q = wᵀφ`` (:meth:`~DiffRepAlgorithm._critic_step`, lines 3–5: how the critic forms Q and its
+   target is the algorithm's);
+4. the actor update when it is due (:meth:`~DiffRepAlgorithm._actor_step`, ``_actor_due``);
+5. the target updates when they are due (``_update_targets``, ``_targets_due``).
+
+An algorithm fills the hooks of steps 2–5 and builds its policy; the shared pieces of those steps (the critic
+optimizer step that routes the critic loss into ψ with ``critic_trains_psi``, SAC's temperature and actor losses
+through the frozen critic) are methods here. Besides: the finite checks of what reaches the replay buffer and the
+optimizers, ε-greedy exploration, the frame-stack detection for the diffusion target, loading with an env id, and
+sampling the learned one-step model (``sample_next_observations``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+import pathlib
+from collections import defaultdict
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from typing import Any, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
+from stable_baselines3.common.vec_env import VecFrameStack, unwrap_vec_wrapper
+from torch.nn import functional as F
+
+from sb3_diffrep.common import model_sampling
+from sb3_diffrep.common.noise_schedules import NoiseSchedule
+from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic
+from sb3_diffrep.common.representation_learner import RepresentationLearner
+from sb3_diffrep.common.settings import DiffRepSettings
+from sb3_diffrep.common.validation import check_bool
+
+__all__ = ["DiffRepAlgorithm", "FiniteCheckingBuffer", "StepInputs", "frozen"]
+
+SelfDiffRepAlgorithm = TypeVar("SelfDiffRepAlgorithm", bound="DiffRepAlgorithm")
+
+
+@contextmanager
+def frozen(modules: list[th.nn.Module]) -> Iterator[None]:
+    """
+    Switch off ``requires_grad`` of the trainable parameters of ``modules`` inside the block (no gradient is computed
+    for them), and switch it back on afterwards for those parameters only.
+    """
+    parameters = [param for module in modules for param in module.parameters() if param.requires_grad]
+    for param in parameters:
+        param.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for param in parameters:
+            param.requires_grad_(True)
+
+
+@dataclasses.dataclass
+class StepInputs:
+    """
+    What one gradient step's critic and actor updates share, from :meth:`DiffRepAlgorithm._step_inputs`.
+
+    :param ent_coef: SAC's temperature α of this step, detached (``None`` without one, e.g. TD3)
+    :param actions_pi: ``a_π ~ π(·|s)`` of the minibatch, with gradient (SAC samples it before the critic update)
+    :param log_prob: ``log π(a_π|s)``, shape ``(B, 1)``
+    """
+
+    ent_coef: th.Tensor | None = None
+    actions_pi: th.Tensor | None = None
+    log_prob: th.Tensor | None = None
+
+
+class FiniteCheckingBuffer:
+    """
+    Stands in for the replay buffer in SB3's ``_store_transition``: checks that what ``add`` is about to store
+    (observation, next observation — the terminal observation for an episode that ended — and reward, all
+    un-normalised as stored) is finite, then forwards the call.
+
+    :param buffer: The replay buffer
+    :param env_step: The model's env step, for the error message
+    """
+
+    def __init__(self, buffer: ReplayBuffer, env_step: int) -> None:
+        self.buffer, self.env_step = buffer, env_step
+
+    def add(self, obs: Any, next_obs: Any, action: np.ndarray, reward: np.ndarray, done: np.ndarray, infos: Any) -> None:
+        observations = [("observation", obs), ("next observation", next_obs)]
+        for name, values in [*observations, ("reward", reward)]:
+            for key, array in values.items() if isinstance(values, dict) else [(None, values)]:
+                self._check(name if key is None else f"{name}[{key!r}]", np.asarray(array), done)
+        self.buffer.add(obs, next_obs, action, reward, done, infos)
+
+    def _check(self, name: str, values: np.ndarray, done: np.ndarray) -> None:
+        finite = np.isfinite(values)
+        if finite.all():
+            return
+        env_indices = np.flatnonzero(~finite.reshape(finite.shape[0], -1).all(axis=1)).tolist()
+        ended = name.startswith("next") and bool(np.asarray(done)[env_indices].any())
+        terminal = " (the episode ended: infos[i]['terminal_observation'])" if ended else ""
+        raise ValueError(
+            f"Non-finite {name}{terminal} from the environment at env step {self.env_step} (env index "
+            f"{env_indices}): {values[env_indices[0]]!r}; it was not stored in the replay buffer. Pass "
+            f"check_finite=False to store it anyway"
+        )
+
+
+class DiffRepAlgorithm(OffPolicyAlgorithm):
+    """
+    The Diff-SR core of an SB3 off-policy algorithm (see the module docstring). Put it before the SB3 algorithm in the
+    bases; the algorithm's constructor resolves its settings with :meth:`DiffRepSettings.resolve
+    <sb3_diffrep.common.settings.DiffRepSettings.resolve>` and stores them with :meth:`_store_settings`, and its policy
+    holds ``representation`` (ψ, the score head, the reward head and their optimizer), ``diffusion_target`` and a
+    :class:`~sb3_diffrep.common.policies.PsiCritic` ``critic``.
+
+    Hooks an algorithm fills: :meth:`_step_inputs`, :meth:`_critic_step`, :meth:`_actor_step`, :meth:`_actor_due`,
+    :meth:`_targets_due` and :meth:`_update_targets`.
+    """
+
+    # The Diff-SR settings every algorithm takes (DiffRepSettings; see DiffRepSAC for their meaning), saved with the
+    # model (_store_settings).
+    feature_updates: int
+    representation_interval: int
+    representation_lr: float | Schedule
+    representation_pretrain_steps: int
+    noise_schedule: str
+    n_noise_levels: int
+    noise_scale: float
+    score_target: str
+    reward_coef: float
+    critic_trains_psi: bool
+    exploration_epsilon: float
+    check_finite: bool
+    # Read by the shared pieces of the actor-critic update; the algorithm sets them (a setting or a constant).
+    critic_loss_coef: float
+    temperature_loss: str
+    # Built by _setup_model (not saved).
+    representation: DiffRepRepresentation
+    representation_learner: RepresentationLearner
+    diffusion_schedule: NoiseSchedule
+    critic: PsiCritic
+    actor: Any  # the base algorithm's actor (SAC's, CrossQ's), with its ``optimizer``
+    # SAC's temperature (the SAC-family algorithms set them; None for the others).
+    ent_coef_optimizer: th.optim.Optimizer | None = None
+    log_ent_coef: th.Tensor | None = None
+    ent_coef_tensor: th.Tensor
+    target_entropy: float | str
+
+    def _store_settings(self, settings: DiffRepSettings, check_finite: bool) -> None:
+        """
+        Keep the resolved Diff-SR settings that every algorithm takes as attributes of the model (saved with it, as
+        SB3 saves its own); an algorithm stores the settings of its own critic and actor updates itself.
+
+        :param settings: The resolved settings
+        :param check_finite: See ``DiffRepSAC``
+        """
+        self.feature_updates = settings.feature_updates
+        self.representation_interval = settings.representation_interval
+        self.representation_lr = settings.representation_lr
+        self.representation_pretrain_steps = settings.representation_pretrain_steps
+        self.noise_schedule = settings.noise_schedule
+        self.n_noise_levels = settings.n_noise_levels
+        self.noise_scale = settings.noise_scale
+        self.score_target = settings.score_target
+        self.reward_coef = settings.reward_coef
+        self.critic_trains_psi = settings.critic_trains_psi
+        self.exploration_epsilon = settings.exploration_epsilon
+        self.check_finite = check_bool("check_finite", check_finite)
+
+    # --- set-up --------------------------------------------------------------------------------------------------------
+
+    def _setup_model(self) -> None:
+        # Models saved by 0.1 kept the schedule's name apart from the (unsaved) schedule object; models saved by 0.2
+        # kept the representation lr schedule on the model (the learner holds it now). The one place old names map.
+        self.noise_schedule = self.__dict__.pop("noise_schedule_name", self.noise_schedule)
+        self.__dict__.pop("representation_lr_schedule", None)
+        self._detect_frame_stack()
+        super()._setup_model()
+        if isinstance(self.replay_buffer, NStepReplayBuffer):
+            raise ValueError(
+                f"{type(self).__name__} does not support n-step returns (n_steps={self.n_steps}, "
+                f"{type(self.replay_buffer).__name__}): SB3's n-step buffer returns s_(t+n) as the next observation and "
+                f"the n-step return as the reward, so the score model would learn P(s_(t+n)|s, a) and the reward head "
+                f"n-step returns. Use n_steps=1"
+            )
+        self.representation_learner = RepresentationLearner(
+            self.representation,
+            self.policy.diffusion_target,  # type: ignore[attr-defined]
+            noise_schedule=self.noise_schedule,
+            n_noise_levels=self.n_noise_levels,
+            noise_scale=self.noise_scale,
+            score_target=self.score_target,
+            reward_coef=self.reward_coef,
+            representation_lr=self.representation_lr,
+            check=self._check_loss,
+            device=self.device,
+        )
+        self.diffusion_schedule = self.representation_learner.schedule
+
+    def _create_aliases(self) -> None:
+        super()._create_aliases()  # type: ignore[misc]
+        self.representation = self.policy.representation  # type: ignore[attr-defined]
+
+    def _detect_frame_stack(self) -> None:
+        """
+        With vector observations stacked by ``VecFrameStack`` (the zoo's ``frame_stack``), diffuse only the newest
+        frame of the next observation: set ``policy_kwargs["stacked_frames"]`` to the stack size unless given.
+        Called before the policy is built.
+        """
+        if self.env is None or "stacked_frames" in self.policy_kwargs:
+            return
+        frame_stack = unwrap_vec_wrapper(self.env, VecFrameStack)
+        space = self.observation_space
+        vector = isinstance(space, spaces.Dict) or (isinstance(space, spaces.Box) and len(space.shape) == 1)
+        if isinstance(frame_stack, VecFrameStack) and vector:
+            self.policy_kwargs["stacked_frames"] = frame_stack.stacked_obs.n_stack
+
+    # --- the gradient step (paper Algorithm 1, lines 2-5) --------------------------------------------------------------
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """
+        ``gradient_steps`` Diff-SR gradient steps (paper Algorithm 1, lines 2–5): the representation, what the
+        actor-critic update needs first, the critic, the actor and the targets when they are due. Before the model's
+        first step, the optional pre-training of ψ on the warm-up transitions (``representation_pretrain_steps``).
+
+        :param gradient_steps: Number of gradient steps
+        :param batch_size: Minibatch size of every update
+        """
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+        representation_lr = self.representation_learner.update_learning_rate(self._current_progress_remaining)
+
+        logs: dict[str, list[float]] = defaultdict(list)
+        if self._n_updates == 0:  # saved with the model: a loaded or resumed model does not pre-train again
+            self.representation_learner.pretrain(self._sample, batch_size, self.representation_pretrain_steps, logs)
+        for step in range(self._n_updates, self._n_updates + gradient_steps):
+            replay_data = self._representation_step(batch_size, logs, step)
+            if self.use_sde:
+                self.actor.reset_noise()
+            inputs = self._step_inputs(replay_data, logs, step)
+            self._critic_step(replay_data, inputs.ent_coef, logs, step)
+            if self._actor_due(step):
+                self._actor_step(replay_data.observations, inputs, logs, step)
+            if self._targets_due(step):
+                self._update_targets()
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/representation_lr", representation_lr)
+        for key, values in logs.items():
+            self.logger.record(f"train/{key}", float(np.mean(values)))
+
+    def _sample(self, batch_size: int) -> ReplayBufferSamples:
+        """:return: A minibatch of the replay buffer (normalised under ``VecNormalize``)"""
+        assert self.replay_buffer is not None
+        return self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+
+    def _representation_step(self, batch_size: int, logs: dict[str, list[float]], step: int) -> ReplayBufferSamples:
+        """
+        ``feature_updates`` score-matching updates of ψ, ζ (and the reward head), each on a fresh minibatch, at every
+        ``representation_interval``-th gradient step of the run (none at the others).
+
+        :param batch_size: Minibatch size
+        :param logs: Where to append the losses
+        :param step: Gradient step (over the run, from 0), for the interval and error messages
+        :return: The last minibatch (a fresh one when no update ran), for the actor-critic updates, as in the 2024 code
+        """
+        updates = self.feature_updates if step % self.representation_interval == 0 else 0
+        return self.representation_learner.step(self._sample, batch_size, updates, logs, step)
+
+    def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:
+        """
+        Hook: what this step's critic and actor updates share, computed before the critic update.
+
+        :param replay_data: The minibatch
+        :param logs: Where to append logged values
+        :param step: Gradient step (over the run)
+        :return: The inputs (none by default)
+        """
+        return StepInputs()
+
+    def _critic_step(
+        self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor | None, logs: dict[str, list[float]], step: int
+    ) -> None:
+        """
+        Hook: the critic update (form Q and its target, then :meth:`_apply_critic_loss`).
+
+        :param replay_data: The minibatch
+        :param ent_coef: α of this step (``None`` without a temperature)
+        :param logs: Where to append the losses
+        :param step: Gradient step (over the run), for error messages
+        """
+        raise NotImplementedError
+
+    def _actor_due(self, step: int) -> bool:
+        """Hook: whether the actor updates at gradient ``step`` (of the run); every step by default."""
+        return True
+
+    def _actor_step(self, observations: PyTorchObs, inputs: StepInputs, logs: dict[str, list[float]], step: int) -> None:
+        """
+        Hook: the actor update.
+
+        :param observations: s of the minibatch
+        :param inputs: This step's :meth:`_step_inputs`
+        :param logs: Where to append the losses
+        :param step: Gradient step (over the run), for error messages
+        """
+        raise NotImplementedError
+
+    def _targets_due(self, step: int) -> bool:
+        """Hook: whether the target networks update at gradient ``step`` (of the run); never by default."""
+        return False
+
+    def _update_targets(self) -> None:
+        """Hook: the target updates (none by default)."""
+
+    # --- shared pieces of the actor-critic update ----------------------------------------------------------------------
+
+    def _q_loss(self, current_q_values: Iterable[th.Tensor], target_q_values: th.Tensor) -> th.Tensor:
+        """:return: ``critic_loss_coef · Σ_k MSE(Q_k, target)``"""
+        critic_loss = self.critic_loss_coef * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+        assert isinstance(critic_loss, th.Tensor)
+        return critic_loss
+
+    def _apply_critic_loss(self, critic_loss: th.Tensor) -> None:
+        """
+        Step the critic optimizer (the Q heads) on ``critic_loss``; with ``critic_trains_psi`` also ψ's one optimizer,
+        the representation's, on the gradient the loss gives ψ (it then takes a second step per gradient step).
+        """
+        self.critic.optimizer.zero_grad()
+        if self.critic_trains_psi:
+            self.representation.optimizer.zero_grad()  # grads set to None: only ψ receives one from this loss
+        critic_loss.backward()
+        self.critic.optimizer.step()
+        if self.critic_trains_psi:
+            self.representation.optimizer.step()
+
+    def _ent_coef(self, logs: dict[str, list[float]]) -> th.Tensor:
+        """:return: SAC's temperature α of this step, detached from log α (logged as ``ent_coef``)"""
+        ent_coef = self.ent_coef_tensor if self.log_ent_coef is None else th.exp(self.log_ent_coef.detach())
+        logs["ent_coef"].append(ent_coef.item())
+        return ent_coef
+
+    def _temperature_step(self, log_prob: th.Tensor, logs: dict[str, list[float]], step: int) -> None:
+        """
+        SAC's temperature update, when α is learned: ``J(α) = −E[log α · (log π + H̄)]``, or the 2024 code's
+        ``E[α · (−log π − H̄)]`` with ``temperature_loss="alpha"``.
+
+        :param log_prob: ``log π(a_π|s)`` of the minibatch, shape ``(B, 1)``
+        :param logs: Where to append ``ent_coef_loss``
+        :param step: Gradient step (over the run), for error messages
+        """
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            return
+        assert isinstance(self.target_entropy, float)
+        if self.temperature_loss == "alpha":
+            ent_coef_loss = (th.exp(self.log_ent_coef) * (-log_prob - self.target_entropy).detach()).mean()
+        else:
+            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+        logs["ent_coef_loss"].append(self._check_loss("ent_coef_loss", ent_coef_loss.item(), step))
+        self.ent_coef_optimizer.zero_grad()
+        ent_coef_loss.backward()
+        self.ent_coef_optimizer.step()
+
+    def _soft_actor_update(
+        self,
+        observations: PyTorchObs,
+        actions_pi: th.Tensor,
+        log_prob: th.Tensor,
+        ent_coef: th.Tensor,
+        logs: dict[str, list[float]],
+        step: int,
+    ) -> None:
+        """
+        SAC's actor update through ``Q(s, a_π(s)) = heads(ψ(s, a_π(s)))``: the gradient reaches the action through ψ,
+        but only the actor is stepped, so ψ and the heads are frozen for this backward pass (SB3's SAC computes and
+        discards their gradients).
+
+        :param observations: s of the minibatch
+        :param actions_pi: ``a_π ~ π(·|s)`` (with gradient)
+        :param log_prob: ``log π(a_π|s)``, shape ``(B, 1)``
+        :param ent_coef: α
+        :param logs: Where to append the loss
+        :param step: Gradient step (over the run), for error messages
+        """
+        with frozen([self.critic, self.critic.psi]):
+            q_values_pi = th.cat(self.critic(observations, actions_pi), dim=1)
+        min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
+        self._apply_actor_loss((ent_coef * log_prob - min_qf_pi).mean(), logs, step)
+
+    def _apply_actor_loss(self, actor_loss: th.Tensor, logs: dict[str, list[float]], step: int) -> None:
+        """Log ``actor_loss`` (checked) and step the actor's optimizer on it."""
+        logs["actor_loss"].append(self._check_loss("actor_loss", actor_loss.item(), step))
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+
+    # --- checks and exploration ----------------------------------------------------------------------------------------
+
+    def _check_loss(self, name: str, value: float, step: int) -> float:
+        """Raise if a loss is not finite (when ``check_finite``); return it unchanged otherwise."""
+        if self.check_finite and not math.isfinite(value):
+            where = "in the representation pre-training" if step < 0 else f"at gradient step {step}"
+            raise ValueError(
+                f"Non-finite {name} ({value}) {where} (env step {self.num_timesteps}); no optimizer was "
+                f"stepped with it. Check the observations and rewards (e.g. with VecNormalize or VecCheckNan), or lower "
+                f"the learning rates"
+            )
+        return value
+
+    def _actor_action_log_prob(self, observations: PyTorchObs, step: int) -> tuple[th.Tensor, th.Tensor]:
+        """``actor.action_log_prob``, turning torch's distribution-argument error into one that names the step."""
+        try:
+            return self.actor.action_log_prob(observations)
+        except ValueError as error:
+            if not self.check_finite:
+                raise
+            raise ValueError(
+                f"Non-finite actor output (the Gaussian's mean or std) at gradient step {step} (env step "
+                f"{self.num_timesteps}); the actor's parameters have diverged"
+            ) from error
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """SB3's action sampling, plus ``exploration_epsilon``-greedy uniform actions after ``learning_starts``."""
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        if self.exploration_epsilon > 0 and self.num_timesteps >= learning_starts:
+            explore = self.action_space.np_random.random(n_envs) < self.exploration_epsilon
+            if explore.any():
+                random_action = np.array([self.action_space.sample() for _ in range(int(explore.sum()))])
+                buffer_action = buffer_action.copy()
+                buffer_action[explore] = self.policy.scale_action(random_action)
+                action = self.policy.unscale_action(buffer_action)
+        return action, buffer_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """SB3's transition storage; with ``check_finite``, what the buffer would store is checked first."""
+        if self.check_finite:
+            replay_buffer = FiniteCheckingBuffer(replay_buffer, self.num_timesteps)  # type: ignore[assignment]
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    # s′ ~ P(·|s, a) from the learned score, for inspection (the model is the method's ``self``).
+    sample_next_observations = model_sampling.sample_next_observations
+
+    # --- learn, save and load ------------------------------------------------------------------------------------------
+
+    def learn(
+        self: SelfDiffRepAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDiffRepAlgorithm:
+        """
+        SB3's ``learn``; ``tb_log_name`` defaults to the class name (``DiffRepSAC``, ``DiffRepCrossQ``).
+        """
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=type(self).__name__ if tb_log_name is None else tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "representation", "representation_learner", "diffusion_schedule"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, saved_pytorch_variables = super()._get_torch_save_params()
+        return [*state_dicts, "representation.optimizer"], saved_pytorch_variables
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfDiffRepAlgorithm],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | str | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfDiffRepAlgorithm:
+        """
+        SB3's ``load``, also accepting an env id for ``env`` (made as the constructor makes it).
+
+        :param path: Path (or file object) of the saved model
+        :param env: The environment to attach: a Gym env, a VecEnv, an env id or None
+        :param device: Device to load the networks on
+        :param custom_objects: Objects to replace on load (see SB3)
+        :param print_system_info: Print the system info of the saving and the loading machine
+        :param force_reset: Reset the env before the next ``learn``
+        :param kwargs: Attributes to override on load
+        :return: The model
+        """
+        if isinstance(env, str):
+            env = maybe_make_env(env, verbose=0)
+        return super().load(
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
