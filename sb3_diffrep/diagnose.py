@@ -22,16 +22,16 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["ALGORITHMS", "build_parser", "main", "model_class"]
+from sb3_diffrep.registry import DIFFREP_ALGORITHMS
 
-#: ``--algo`` choices → the class that loads the model (imported on use: ``--help`` stays fast).
-ALGORITHMS = {"diffrep_sac": "DiffRepSAC", "diffrep_crossq": "DiffRepCrossQ"}
+__all__ = ["build_parser", "main", "model_class"]
 
 
 def model_class(path: Path, algo: str = "auto") -> type:
     """
     :param path: A saved model (``.zip``; the suffix may be left out, as for SB3's ``load``)
-    :param algo: A key of :data:`ALGORITHMS`, or ``"auto"``: the algorithm whose policy class the file's policy is
+    :param algo: A key of :data:`~sb3_diffrep.registry.DIFFREP_ALGORITHMS`, or ``"auto"``: the algorithm whose policy
+        class the file's policy is
     :return: The algorithm class that loads ``path``
     :raises ValueError: With ``"auto"``: if ``path`` is missing, is no saved model, or is not a DiffRepSAC or
         DiffRepCrossQ
@@ -40,10 +40,8 @@ def model_class(path: Path, algo: str = "auto") -> type:
 
     from stable_baselines3.common.save_util import json_to_data
 
-    import sb3_diffrep
-
     if algo != "auto":
-        return getattr(sb3_diffrep, ALGORITHMS[algo])
+        return DIFFREP_ALGORITHMS[algo]
     if not path.is_file() and path.with_name(path.name + ".zip").is_file():
         path = path.with_name(path.name + ".zip")
     if not path.is_file():
@@ -56,8 +54,7 @@ def model_class(path: Path, algo: str = "auto") -> type:
     policy_class = data.get("policy_class")
     if not isinstance(policy_class, type):
         raise ValueError(f"--model {path}: could not read the saved policy class; pass --algo to choose the loader")
-    for name in ALGORITHMS.values():
-        cls = getattr(sb3_diffrep, name)
+    for cls in DIFFREP_ALGORITHMS.values():
         if issubclass(policy_class, cls.policy_aliases["MlpPolicy"]):
             return cls
     raise ValueError(
@@ -72,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--model", type=Path, help="Saved DiffRepSAC or DiffRepCrossQ (.zip)")
     parser.add_argument(
         "--algo",
-        choices=("auto", *ALGORITHMS),
+        choices=("auto", *DIFFREP_ALGORITHMS),
         default="auto",
         help="Algorithm of --model (auto: read from the file's policy class)",
     )

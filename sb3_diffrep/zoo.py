@@ -35,13 +35,10 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER, 
 
 from sb3_diffrep.envs import register_robotics_envs  # importing it registers SlimHumanoid-v5 and the POMDP ids
 from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES
-from sb3_diffrep.diffrep_crossq import DiffRepCrossQ
-from sb3_diffrep.diffrep_sac import DiffRepSAC
+from sb3_diffrep.registry import DIFFREP_ALGORITHMS as ALGORITHMS
 
 ALGO_NAME = "diffrep_sac"
 CONFIG_NAME = f"{ALGO_NAME}.yml"
-#: The algorithms this entry point adds to the zoo, each with its shipped ``zoo_hyperparams/<name>.yml``.
-ALGORITHMS: dict[str, type[DiffRepSAC] | type[DiffRepCrossQ]] = {"diffrep_sac": DiffRepSAC, "diffrep_crossq": DiffRepCrossQ}
 
 
 def shipped_config_path(algo: str = ALGO_NAME) -> Path:
@@ -61,8 +58,7 @@ def shipped_config_path(algo: str = ALGO_NAME) -> Path:
 
 
 #: Names of the Diff-SR parameters the sampler adds to SAC's (as stored in the optuna trial).
-#: The Diff-SR parameters of a trial (``feature_dim_pow``: the name of ``psi_dim_pow`` in studies made by 0.1).
-DIFFREP_TRIAL_PARAMS = ("psi_dim_pow", "feature_dim_pow", "feature_updates", "representation_lr", "noise_schedule")
+DIFFREP_TRIAL_PARAMS = ("psi_dim_pow", "feature_updates", "representation_lr", "noise_schedule")
 
 # policy_kwargs of the YAML entry being tuned, set by DiffRepExperimentManager.objective for the sampler of the
 # same trial (a context variable: optuna's --n-jobs threads each run their own objective).
@@ -88,9 +84,8 @@ def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
     if "noise_schedule" in params:
         hyperparams["noise_schedule"] = params["noise_schedule"]
         hyperparams["n_noise_levels"] = 1000 if params["noise_schedule"] in ("beta_cdf", "linear") else 50
-    for name in ("psi_dim_pow", "feature_dim_pow"):
-        if name in params:
-            hyperparams["policy_kwargs"]["psi_dim"] = 2 ** params[name]
+    if "psi_dim_pow" in params:
+        hyperparams["policy_kwargs"]["psi_dim"] = 2 ** params["psi_dim_pow"]
     return hyperparams
 
 

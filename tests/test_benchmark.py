@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from sb3_diffrep.benchmark import PROFILES, constructor_kwargs, interquartile_mean_ci, main, merge_kwargs, zoo_entry
+from sb3_diffrep.benchmark import PROFILES, interquartile_mean_ci, main, merge_kwargs, zoo_entry
+from sb3_diffrep.benchmark.config import ZooEntry
+
+
+def constructor_kwargs(entry):
+    """(constructor keyword arguments, env definition) of a YAML entry, as the zoo preprocesses it."""
+    preprocessed = ZooEntry("benchmark", "Pendulum-v1", entry)
+    return dict(preprocessed.hyperparams), preprocessed.env_definition()
 
 
 def test_entries_per_algorithm():

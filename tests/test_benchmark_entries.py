@@ -13,7 +13,7 @@ import sb3_diffrep.benchmark.recorder as recorder_module
 from sb3_diffrep.benchmark import zoo_entry
 from sb3_diffrep.benchmark.config import ZooEntry
 from sb3_diffrep.benchmark.profiles import Label
-from sb3_diffrep.benchmark.runner import build_run, run_one
+from sb3_diffrep.benchmark.runner import prepare_run, run_one
 from tests.helpers import TINY_POLICY_KWARGS
 
 GOAL_ENV = "BenchmarkPointGoal-v0"
@@ -93,7 +93,7 @@ def test_her_entry_with_normalize_evaluates_with_synced_statistics(tmp_path, mon
         table = np.genfromtxt(csv_path, delimiter=",", names=True)
         assert checked == [60, 120, 150] and list(table["step"]) == checked
         assert np.all((table["eval_success_rate"] >= 0) & (table["eval_success_rate"] <= 1))
-    model, _, _ = build_run(labels["sac"], GOAL_ENV, 0, 150)
+    model = prepare_run(labels["sac"], GOAL_ENV, 0, 150).new_model()
     assert isinstance(model.replay_buffer, HerReplayBuffer) and model.policy_class.__name__ == "MultiInputPolicy"
     assert isinstance(model.get_vec_normalize_env(), VecNormalize) and model.gamma == model.get_vec_normalize_env().gamma
     assert model.learning_starts == 150 // 4 and model.buffer_size == 150  # the short-budget caps

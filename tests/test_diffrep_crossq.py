@@ -13,7 +13,7 @@ from sb3_contrib.common.torch_layers import BatchRenorm1d
 from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
 from sb3_diffrep.benchmark import PROFILES
 from sb3_diffrep.common.algorithm import StepInputs
-from sb3_diffrep.benchmark.algorithms import ALGORITHMS
+from sb3_diffrep.registry import ALGORITHMS
 from sb3_diffrep.benchmark.config import zoo_entry
 from sb3_diffrep.benchmark.runner import prepare_run
 from sb3_diffrep.checkpoint import ResumableCheckpointCallback, load_checkpoint

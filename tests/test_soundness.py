@@ -73,8 +73,6 @@ def test_feature_dim_is_a_deprecated_alias_of_psi_dim():
     with pytest.warns(DeprecationWarning, match="psi_dim"):
         model = DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(policy_kwargs=dict(psi_dim=None, feature_dim=12)))
     assert model.representation.psi.psi_dim == 12
-    with pytest.warns(DeprecationWarning):
-        assert model.policy.feature_dim == 12
 
 
 # --- 2. ψ̄ receives the running statistics of normalisation layers ------------------------------------------------

@@ -19,16 +19,16 @@ One concern per module:
 * :mod:`~sb3_diffrep.benchmark.cli`: the command line.
 """
 
-from sb3_diffrep.benchmark.algorithms import ALGORITHMS, RunIntervalSAC
+from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
 from sb3_diffrep.benchmark.cli import main
-from sb3_diffrep.benchmark.config import constructor_kwargs, evaluate_kwargs, merge_kwargs, zoo_entry
-from sb3_diffrep.benchmark.envs import make_benchmark_env
+from sb3_diffrep.benchmark.config import evaluate_kwargs, merge_kwargs, zoo_entry
 from sb3_diffrep.benchmark.profiles import PROFILES, Label, Profile
 from sb3_diffrep.benchmark.recorder import CSV_FIELDS, load_runs
 from sb3_diffrep.benchmark.runner import run_one
 from sb3_diffrep.benchmark.stats import interquartile_mean_ci
 from sb3_diffrep.benchmark.summary import summarize
 from sb3_diffrep.benchmark.throughput import throughput
+from sb3_diffrep.registry import ALGORITHMS
 
 __all__ = [
     "ALGORITHMS",
@@ -37,12 +37,10 @@ __all__ = [
     "Label",
     "Profile",
     "RunIntervalSAC",
-    "constructor_kwargs",
     "evaluate_kwargs",
     "interquartile_mean_ci",
     "load_runs",
     "main",
-    "make_benchmark_env",
     "merge_kwargs",
     "run_one",
     "summarize",

@@ -1,22 +1,8 @@
-"""The algorithms the benchmark can train, by the name of their zoo YAML, and the benchmark's SAC control."""
+"""The benchmark's SAC control with the run-wide target interval (the algorithms by name: :mod:`sb3_diffrep.registry`)."""
 
 from __future__ import annotations
 
-from sb3_contrib import TQC, CrossQ
 from stable_baselines3 import SAC
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-
-from sb3_diffrep.diffrep_crossq import DiffRepCrossQ
-from sb3_diffrep.diffrep_sac import DiffRepSAC
-
-#: Algorithm name (``diffrep_sac``, ``diffrep_crossq``: our shipped YAML; the others: rl_zoo3's ``<name>.yml``) → class.
-ALGORITHMS: dict[str, type[OffPolicyAlgorithm]] = {
-    "diffrep_sac": DiffRepSAC,
-    "diffrep_crossq": DiffRepCrossQ,
-    "sac": SAC,
-    "tqc": TQC,
-    "crossq": CrossQ,
-}
 
 
 class RunIntervalSAC(SAC):

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import torch as th
 
-from sb3_diffrep.benchmark.algorithms import ALGORITHMS
+from sb3_diffrep.registry import ALGORITHMS
 from sb3_diffrep.benchmark.config import evaluate_kwargs
 from sb3_diffrep.benchmark.profiles import AD_HOC_PROFILE, PROFILES, Label, Profile
 from sb3_diffrep.benchmark.relabel import RelabelError, relabel_runs

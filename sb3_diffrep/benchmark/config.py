@@ -27,7 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_diffrep.envs import base_env_id, register_robotics_envs
-from sb3_diffrep.zoo import ALGORITHMS as SHIPPED_ALGORITHMS
+from sb3_diffrep.registry import DIFFREP_ALGORITHMS
 from sb3_diffrep.zoo import shipped_config_path
 
 #: Keys of the task definition: taken from the shipped ``diffrep_sac`` entry for every algorithm, where it sets them.
@@ -54,7 +54,7 @@ def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
     :param env_id: Gymnasium id
     :return: The YAML entry (not preprocessed)
     """
-    if algo in SHIPPED_ALGORITHMS:
+    if algo in DIFFREP_ALGORITHMS:
         path = shipped_config_path(algo)
     else:
         import rl_zoo3
@@ -161,16 +161,3 @@ class ZooEntry(ExperimentManager):
         if self.frame_stack:
             env_kwargs["frame_stack"] = int(self.frame_stack)
         return env_kwargs
-
-
-def constructor_kwargs(entry: dict[str, Any], env_id: str = "Pendulum-v1") -> tuple[dict[str, Any], dict[str, Any]]:
-    """
-    Turn a zoo entry into constructor keyword arguments and env kwargs (rl_zoo3's preprocessing, :class:`ZooEntry`).
-
-    :param entry: A YAML entry
-    :param env_id: A registered Gymnasium id for the zoo's checks (the result does not depend on it)
-    :return: ``(kwargs, env_kwargs)``: ``kwargs`` without ``policy`` and without the action noise (built with the env);
-        ``env_kwargs`` also holds ``frame_stack`` when the entry stacks frames
-    """
-    preprocessed = ZooEntry("benchmark", env_id, entry)
-    return dict(preprocessed.hyperparams), preprocessed.env_definition()

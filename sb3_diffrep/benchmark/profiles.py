@@ -15,9 +15,10 @@ from sb3_contrib import RecurrentPPO
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_diffrep.benchmark.algorithms import ALGORITHMS, RunIntervalSAC
+from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
 from sb3_diffrep.benchmark.config import zoo_entry
 from sb3_diffrep.diffrep_crossq.policies import DEFAULT_NET_ARCH
+from sb3_diffrep.registry import ALGORITHMS
 from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS
 
 

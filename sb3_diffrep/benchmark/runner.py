@@ -93,16 +93,6 @@ def prepare_run(label: Label, env_id: str, seed: int, steps: int, overrides: dic
     return PreparedRun(label, entry, env, eval_env, kwargs, seed)
 
 
-def build_run(
-    label: Label, env_id: str, seed: int, steps: int, overrides: dict[str, Any] | None = None
-) -> tuple[BaseAlgorithm, VecEnv, ZooEntry]:
-    """
-    :return: ``(model, eval_env, entry)`` of a new run (see :func:`prepare_run`)
-    """
-    prepared = prepare_run(label, env_id, seed, steps, overrides)
-    return prepared.new_model(), prepared.eval_env, prepared.entry
-
-
 def run_settings(label: Label, env_id: str, seed: int, steps: int, overrides: dict[str, Any] | None = None) -> dict[str, str]:
     """
     :param label: What the run trains

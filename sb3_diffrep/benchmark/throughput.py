@@ -7,7 +7,7 @@ from typing import Any
 
 import torch as th
 
-from sb3_diffrep.benchmark.algorithms import ALGORITHMS
+from sb3_diffrep.registry import ALGORITHMS
 
 
 def throughput(

@@ -45,7 +45,7 @@ from sb3_diffrep.common import model_sampling
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic
 from sb3_diffrep.common.representation_learner import RepresentationLearner
-from sb3_diffrep.common.settings import DiffRepSettings
+from sb3_diffrep.common.settings import DiffRepSettings, upgrade_policy_kwargs
 from sb3_diffrep.common.validation import check_bool
 
 __all__ = ["DiffRepAlgorithm", "FiniteCheckingBuffer", "StepInputs", "frozen"]
@@ -186,6 +186,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         # Models saved by 0.1 kept the schedule's name apart from the (unsaved) schedule object; models saved by 0.2
         # kept the representation lr schedule on the model (the learner holds it now). The one place old names map.
         self.noise_schedule = self.__dict__.pop("noise_schedule_name", self.noise_schedule)
+        self.policy_kwargs = upgrade_policy_kwargs(self.policy_kwargs)  # feature_dim (0.1) -> psi_dim
         self.__dict__.pop("representation_lr_schedule", None)
         self._detect_frame_stack()
         super()._setup_model()

@@ -7,7 +7,6 @@ builds ψ, the score head and the reward head (:class:`RepresentationPolicyMixin
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import torch as th
@@ -25,16 +24,6 @@ from sb3_diffrep.common.score_heads import ScoreHead, make_score_head
 from sb3_diffrep.common.validation import check_arch, check_positive_int
 
 __all__ = ["REPRESENTATION_OPTIONS", "DiffRepRepresentation", "PsiCritic", "PsiNetwork", "RepresentationPolicyMixin"]
-
-
-def _resolve_psi_dim(psi_dim: int | None, feature_dim: int | None) -> int:
-    """``psi_dim``, or its deprecated name ``feature_dim``, or 256."""
-    if feature_dim is not None:
-        if psi_dim is not None:
-            raise ValueError("policy_kwargs: give psi_dim only (feature_dim is its deprecated name), not both")
-        warnings.warn("policy_kwargs['feature_dim'] is deprecated: use 'psi_dim'", DeprecationWarning, stacklevel=3)
-        psi_dim = feature_dim
-    return check_positive_int("policy_kwargs['psi_dim']", 256 if psi_dim is None else psi_dim)
 
 
 class PsiNetwork(BaseModel):
@@ -178,7 +167,6 @@ class PsiCritic(BaseModel):
 #: Representation options of the policy constructors, set by :meth:`RepresentationPolicyMixin._set_representation_options`.
 REPRESENTATION_OPTIONS = (
     "psi_dim",
-    "feature_dim",
     "psi_net_arch",
     "score_net_arch",
     "rff_dim",
@@ -212,7 +200,6 @@ class RepresentationPolicyMixin:
     def _set_representation_options(
         self,
         psi_dim: int | None,
-        feature_dim: int | None,
         psi_net_arch: list[int] | None,
         score_net_arch: list[int] | None,
         rff_dim: int | None,
@@ -229,7 +216,7 @@ class RepresentationPolicyMixin:
         reward_net_arch: list[int],
     ) -> None:
         """Check and set the representation options (see ``DiffRepSACPolicy`` for their meaning)."""
-        self.psi_dim = psi_dim = _resolve_psi_dim(psi_dim, feature_dim)
+        self.psi_dim = psi_dim = check_positive_int("policy_kwargs['psi_dim']", 256 if psi_dim is None else psi_dim)
         self.psi_net_arch = check_arch("policy_kwargs['psi_net_arch']", [256] if psi_net_arch is None else psi_net_arch)
         self.score_net_arch = check_arch(
             "policy_kwargs['score_net_arch']", [512] if score_net_arch is None else score_net_arch

@@ -14,7 +14,6 @@ Under the EBM ``P_β(s̃′|s,a) ∝ exp(ψ(s,a)ᵀ ν(s̃′, β))``, the score
 from __future__ import annotations
 
 import math
-import warnings
 
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
@@ -153,12 +152,9 @@ class EnergyScoreHead(ScoreHead):
 def make_score_head(score_model: str, **kwargs) -> ScoreHead:
     """
     :param score_model: ``"bilinear"`` or ``"energy"``
-    :param kwargs: Arguments of :class:`ScoreHead` (``feature_dim``: deprecated name of ``psi_dim``)
+    :param kwargs: Arguments of :class:`ScoreHead`
     :return: The score head
     """
-    if "feature_dim" in kwargs:
-        warnings.warn("make_score_head(feature_dim=...) is deprecated: use psi_dim", DeprecationWarning, stacklevel=2)
-        kwargs["psi_dim"] = kwargs.pop("feature_dim")
     if score_model == "bilinear":
         return BilinearScoreHead(**kwargs)
     if score_model == "energy":

@@ -134,12 +134,32 @@ def resolve_policy_kwargs(preset: dict[str, Any], user: dict[str, Any]) -> dict[
     :param user: ``policy_kwargs`` as passed
     :return: The merged ``policy_kwargs``
     """
-    if "feature_dim" in user and "psi_dim" not in user:
-        warnings.warn("policy_kwargs['feature_dim'] is deprecated: use 'psi_dim'", DeprecationWarning, stacklevel=3)
-        user = {("psi_dim" if key == "feature_dim" else key): value for key, value in user.items()}
+    if "feature_dim" in user:
+        user = upgrade_policy_kwargs(user)
     merged = {**preset, **user}
     net_arch = user.get("net_arch")
     user_sets_critic = isinstance(net_arch, list | tuple) or (isinstance(net_arch, dict) and "qf" in net_arch)
     if user_sets_critic and "critic_net_arch" not in user:
         merged.pop("critic_net_arch", None)
     return merged
+
+
+def upgrade_policy_kwargs(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    ``policy_kwargs`` with the names of 0.1 mapped to today's (``feature_dim`` → ``psi_dim``, with a
+    ``DeprecationWarning``): for arguments given by a user, and for models saved by 0.1 (at load time).
+
+    :param policy_kwargs: Policy keyword arguments
+    :return: A new dict
+    :raises ValueError: If both ``feature_dim`` and ``psi_dim`` (not ``None``) are given
+    """
+    if "feature_dim" not in policy_kwargs:
+        return dict(policy_kwargs)
+    upgraded = dict(policy_kwargs)
+    feature_dim = upgraded.pop("feature_dim")
+    if upgraded.get("psi_dim") is not None and feature_dim is not None:
+        raise ValueError("policy_kwargs: give psi_dim only (feature_dim is its deprecated name), not both")
+    warnings.warn("policy_kwargs['feature_dim'] is deprecated: use 'psi_dim'", DeprecationWarning, stacklevel=3)
+    if feature_dim is not None:
+        upgraded["psi_dim"] = feature_dim
+    return upgraded

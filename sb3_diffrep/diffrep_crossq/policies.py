@@ -171,7 +171,6 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
         next observation is diffused
     :param representation_lr: Initial learning rate of the representation optimizer (set by ``DiffRepCrossQ``)
     :param psi_input_embedding: Width of separate s and a embedding towers before ψ's MLP (2025 code: 128)
-    :param feature_dim: Deprecated name of ``psi_dim``
     """
 
     critic: DiffRepCrossQCritic  # type: ignore[assignment]
@@ -218,7 +217,6 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
         stacked_frames: int = 1,
         representation_lr: float | Schedule = 3e-4,
         psi_input_embedding: int | None = None,
-        feature_dim: int | None = None,
     ):
         arguments = locals()
         check_action_space(action_space, "DiffRepCrossQ")

@@ -242,7 +242,6 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
         ``None``: SB3's clamp
     :param actor_layer_norm: LayerNorm in the actor's hidden layers (2025 code)
     :param actor_ortho_init: Orthogonal initialisation of the actor (2024 code)
-    :param feature_dim: Deprecated name of ``psi_dim``
     """
 
     actor: DiffRepActor
@@ -291,7 +290,6 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
         actor_log_std_bounds: tuple[float, float] | None = None,
         actor_layer_norm: bool = False,
         actor_ortho_init: bool = False,
-        feature_dim: int | None = None,
     ):
         arguments = locals()
         check_action_space(action_space)
@@ -310,12 +308,6 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
             optimizer_kwargs = dict(fused=True)  # one kernel per step, not a loop over the parameters (perf-notes)
         sac_arguments = {name: arguments[name] for name in _SAC_POLICY_ARGUMENTS}
         super().__init__(observation_space, action_space, lr_schedule, **sac_arguments, optimizer_kwargs=optimizer_kwargs)
-
-    @property
-    def feature_dim(self) -> int:
-        """Deprecated name of ``psi_dim``."""
-        warnings.warn("DiffRepSACPolicy.feature_dim is deprecated: use psi_dim", DeprecationWarning, stacklevel=2)
-        return self.psi_dim
 
     def _build(self, lr_schedule: Schedule) -> None:
         if self.share_features_extractor:
