@@ -22,12 +22,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sb3_diffrep.common.algorithm import DiffRepAlgorithm
 from sb3_diffrep.registry import DIFFREP_ALGORITHMS
 
 __all__ = ["build_parser", "main", "model_class"]
 
 
-def model_class(path: Path, algo: str = "auto") -> type:
+def model_class(path: Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
     """
     :param path: A saved model (``.zip``; the suffix may be left out, as for SB3's ``load``)
     :param algo: A key of :data:`~sb3_diffrep.registry.DIFFREP_ALGORITHMS`, or ``"auto"``: the algorithm whose policy
@@ -129,6 +130,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, str]:
     check_model_and_env(model, env)
     if args.replay_buffer is not None:
         model.load_replay_buffer(args.replay_buffer)
+        assert model.replay_buffer is not None
         source = f"the model's replay buffer ({args.replay_buffer}, {model.replay_buffer.size()} transitions)"
     else:
         _fill_buffer(model, env, args.buffer_transitions, args.seed + 1_000_000)
@@ -140,7 +142,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, str]:
     return model, source
 
 
-def _bars(ax: Any, values: dict[str, np.ndarray], labels: Sequence[str], title: str) -> None:
+def _bars(ax: Any, values: dict[str, np.ndarray] | dict[str, list[float]], labels: Sequence[str], title: str) -> None:
     width = 0.8 / len(values)
     for i, (name, heights) in enumerate(values.items()):
         ax.bar(np.arange(len(labels)) + (i - (len(values) - 1) / 2) * width, heights, width, label=name)

@@ -59,7 +59,7 @@ def register_envs() -> None:
     """Register ``SlimHumanoid-v5`` and the ``-MaskedVel-v5`` ids with Gymnasium (no-op if already registered)."""
     for env_id, base_id in MASKED_VELOCITY_TASKS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=make_masked_velocity_env, kwargs={"base_id": base_id})
+            gym.register(id=env_id, entry_point="sb3_diffrep.envs:make_masked_velocity_env", kwargs={"base_id": base_id})
     if "SlimHumanoid-v5" not in gym.registry:
         gym.register(
             id="SlimHumanoid-v5",

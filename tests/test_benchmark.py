@@ -150,3 +150,38 @@ def test_task_overrides_of_a_label():
     assert task_entry(shipped, "Hopper-MaskedVel-v5", {"frame_stack": 5})["frame_stack"] == 5
     with pytest.raises(ValueError, match=r"task keys must be among .*'learning_rate'"):
         task_entry(shipped, "Hopper-MaskedVel-v5", {"learning_rate": 1e-3})
+
+
+def test_seed_option_runs_exactly_those_seeds_and_summarize_rebuilds_the_summary(tmp_path):
+    # --seed 1 alone writes what seed 1 of a full campaign writes; --summarize rebuilds a deleted summary from the runs
+    common = ["--algos", "sac", "--baseline-kwargs", "dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)"]
+    common += ["--envs", "Pendulum-v1", "--steps", "200", "--eval-freq", "100", "--eval-episodes", "1", "--threads", "1"]
+    main([*common, "--seeds", "2", "--out", str(tmp_path / "full")])
+    main([*common, "--seed", "1", "--out", str(tmp_path / "split")])
+    runs = {name: tmp_path / name / "runs" / "Pendulum-v1" / "sac" for name in ("full", "split")}
+    assert sorted(path.name for path in runs["split"].glob("*.csv")) == ["seed1.csv"]
+    columns = ["step", "eval_return_mean", "eval_return_std"]
+    tables = [np.genfromtxt(runs[name] / "seed1.csv", delimiter=",", names=True)[columns] for name in ("full", "split")]
+    assert tables[0].tolist() == tables[1].tolist()
+    summary, curves = tmp_path / "full" / "summary.md", tmp_path / "full" / "curves_Pendulum-v1.png"
+    before = summary.read_text()
+    summary.unlink()
+    curves.unlink()
+    main(["--summarize", "--out", str(tmp_path / "full")])
+    assert summary.read_text() == before and curves.stat().st_size > 0
+    assert not list((tmp_path / "full").glob(".*.tmp"))  # written atomically: no temporary file left
+
+
+@pytest.mark.parametrize(
+    "argv, problem",
+    [
+        (["--see", "1"], "unrecognized arguments: --see"),  # no abbreviation of --seeds
+        (["--seed", "1", "--seeds", "2"], "not both"),
+        (["--seed", "-1"], "seeds >= 0"),
+        (["--summarize"], "no runs"),
+    ],
+)
+def test_seed_options_refuse_what_they_cannot_mean(tmp_path, capsys, argv, problem):
+    with pytest.raises(SystemExit):
+        main([*argv, "--envs", "Pendulum-v1", "--out", str(tmp_path)])
+    assert problem in capsys.readouterr().err

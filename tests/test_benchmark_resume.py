@@ -93,10 +93,15 @@ def normalized_pendulum_entry(env_id):
     return {**zoo_entry("sac", env_id), "normalize": True}
 
 
-def test_normalized_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path, monkeypatch):
-    # the VecNormalize statistics of both envs travel with the checkpoint
-    label = Label("sac", entry=normalized_pendulum_entry, overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32))
-    run = dict(env_id="Pendulum-v1", seed=0, steps=300, eval_freq=100, eval_episodes=2)
+def reference_and_resumed_rows(
+    label: Label, run: dict, tmp_path: Path, monkeypatch, checkpoint_freq: int, lose_json: bool = False
+) -> list[list]:
+    """
+    Run ``label`` uninterrupted, then again stopped right after its first checkpoint and resumed (its unfinished
+    ``seed0.json`` deleted in between with ``lose_json``, as between sittings).
+
+    :return: The (step, mean, std) rows of the two CSVs
+    """
     run_one(label, **run, csv_path=tmp_path / "ref" / "seed0.csv")
     save_checkpoint = resume_module.save_checkpoint
 
@@ -105,19 +110,28 @@ def test_normalized_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path,
         raise Interrupted
 
     monkeypatch.setattr(resume_module, "save_checkpoint", save_then_stop)
-    resumed = dict(csv_path=tmp_path / "resumed" / "seed0.csv", checkpoint_dir=tmp_path / "ckpt", checkpoint_freq=200)
+    resumed = dict(csv_path=tmp_path / "resumed" / "seed0.csv", checkpoint_dir=tmp_path / "ckpt")
     with pytest.raises(Interrupted):
-        run_one(label, **run, **resumed)
+        run_one(label, **run, **resumed, checkpoint_freq=checkpoint_freq)
     monkeypatch.undo()
+    if lose_json:
+        (tmp_path / "resumed" / "seed0.json").unlink()
+    run_one(label, **run, **resumed, checkpoint_freq=checkpoint_freq)
+    return [
+        np.genfromtxt(tmp_path / name / "seed0.csv", delimiter=",", names=True)[EVAL_COLUMNS].tolist()
+        for name in ("ref", "resumed")
+    ]
+
+
+def test_normalized_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path, monkeypatch):
+    # the VecNormalize statistics of both envs travel with the checkpoint
+    label = Label("sac", entry=normalized_pendulum_entry, overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32))
+    run = dict(env_id="Pendulum-v1", seed=0, steps=300, eval_freq=100, eval_episodes=2)
     # The unfinished run's JSON lost between sittings (it is not committed): the checkpoint still names the session.
-    (tmp_path / "resumed" / "seed0.json").unlink()
-    run_one(label, **run, **resumed)
+    rows = reference_and_resumed_rows(label, run, tmp_path, monkeypatch, checkpoint_freq=200, lose_json=True)
     sessions = json.loads((tmp_path / "resumed" / "seed0.json").read_text())["sessions"]
     assert [session["from_step"] for session in sessions] == [0, 200]
-    rows = [
-        np.genfromtxt(tmp_path / name / "seed0.csv", delimiter=",", names=True)[EVAL_COLUMNS] for name in ("ref", "resumed")
-    ]
-    assert rows[0].tolist() == rows[1].tolist() and len(rows[0]) == 3
+    assert rows[0] == rows[1] and len(rows[0]) == 3
 
 
 def test_parallel_jobs_give_the_sequential_results(tmp_path):
@@ -302,23 +316,8 @@ def test_recurrent_ppo_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_pa
     tiny = dict(n_steps=64, batch_size=32, n_epochs=2, policy_kwargs=dict(lstm_hidden_size=8))
     label = dataclasses.replace(POMDP_LABELS["ppo_lstm"], overrides=tiny)
     run = dict(env_id="Hopper-MaskedVel-v5", seed=0, steps=300, eval_freq=100, eval_episodes=1)
-    run_one(label, **run, csv_path=tmp_path / "ref" / "seed0.csv")
-    save_checkpoint = resume_module.save_checkpoint
-
-    def save_then_stop(model, path):
-        save_checkpoint(model, path)
-        raise Interrupted
-
-    monkeypatch.setattr(resume_module, "save_checkpoint", save_then_stop)
-    resumed = dict(csv_path=tmp_path / "resumed" / "seed0.csv", checkpoint_dir=tmp_path / "ckpt", checkpoint_freq=128)
-    with pytest.raises(Interrupted):
-        run_one(label, **run, **resumed)
-    monkeypatch.undo()
-    run_one(label, **run, **resumed)
-    rows = [
-        np.genfromtxt(tmp_path / name / "seed0.csv", delimiter=",", names=True)[EVAL_COLUMNS] for name in ("ref", "resumed")
-    ]
-    assert rows[0].tolist() == rows[1].tolist()
+    rows = reference_and_resumed_rows(label, run, tmp_path, monkeypatch, checkpoint_freq=128)
+    assert rows[0] == rows[1]
     assert [row[0] for row in rows[0]] == [100, 200, 300]  # the last rollout runs to step 320: no evaluation there
     settings = json.loads((tmp_path / "ref" / "seed0.json").read_text())["settings"]
     assert settings["frame_stack"] == "None" and settings["policy"] == "MlpLstmPolicy"

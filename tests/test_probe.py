@@ -128,8 +128,10 @@ def test_probe_pendulum_end_to_end(pendulum_model):
             assert np.isfinite([fit.r2, fit.relative_residual, fit.train_r2]).all()
     assert all(np.isfinite(fit.r2) for fit in result.reward.values())
     assert result.q_values.shape == (12, 6) and np.isfinite(result.q_values).all()
-    # A deterministic env and policy: at ε = 0 the restored rollouts agree exactly.
-    np.testing.assert_allclose(result.q_standard_errors[:, 0], 0.0, atol=1e-9)
+    # A deterministic env and policy: at ε = 0 the restored rollouts agree, up to float32 rounding that depends on a
+    # row's place in the batch on some CPUs (an AMD EPYC gives up to 7e-8 on returns of order 10).
+    scale = float(np.abs(result.q_values).max())
+    np.testing.assert_allclose(result.q_standard_errors[:, 0], 0.0, atol=1e-7 * max(scale, 1.0))
     assert result.settings["feature_dim"] == 32
     assert result.settings["truncation_factor"] == pytest.approx(0.99**8)
     assert "| trained |" in result.to_markdown()

@@ -27,6 +27,12 @@ uninterrupted run. ``--jobs N`` runs N runs at a time in worker processes (one t
 For short budgets the warm-up (``learning_starts``) of every algorithm is capped at a quarter of the run.
 
     python -m sb3_diffrep.benchmark --profile standard --jobs 2 --out docs/results/standard   # MuJoCo suite, CrossQ
+    python -m sb3_diffrep.benchmark --profile pomdp --seed 1 --out bench_pomdp   # only seed 1 (split a campaign)
+    python -m sb3_diffrep.benchmark --profile pomdp --summarize --out bench_pomdp   # summary.md from the runs alone
+
+``--seed S [S ...]`` runs exactly those seeds (``--seeds K``: ``0 .. K-1``), so that machines can share a campaign and
+their folders be merged; ``--summarize`` writes ``summary.md`` and the curves from the runs on disk and runs nothing
+(each file is written whole, to a temporary file renamed over it). Options are never abbreviated.
 
 When a label's meaning changes, ``--relabel FROM TO --envs ... --why ...`` moves its runs to a label of their own
 (:mod:`~sb3_diffrep.benchmark.relabel`); a command refuses runs on record made with other settings than their label's.
@@ -56,7 +62,10 @@ DEFAULT_STEPS = 100_000
 
 def build_parser() -> argparse.ArgumentParser:
     """:return: The benchmark's command-line parser"""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    # No abbreviations: `--seed 1` must not be read as `--seeds 1`.
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False
+    )
     parser.add_argument("--profile", choices=list(PROFILES), help="a preset of envs, labels, budgets, seeds and evaluation")
     parser.add_argument("--algos", nargs="+", choices=list(ALGORITHMS), help="algorithms, each with its own zoo entry")
     labels = sorted({name for profile in PROFILES.values() for name in profile.labels or {}})
@@ -64,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--envs", nargs="+")
     parser.add_argument("--steps", type=int, help="env steps per run (overrides the profile's budgets)")
     parser.add_argument("--seeds", type=int, help="number of seeds (0 .. K-1)")
+    parser.add_argument(
+        "--seed", type=int, nargs="+", metavar="S", help="exactly these seeds (a campaign split across machines)"
+    )
+    parser.add_argument(
+        "--summarize", action="store_true", help="write summary.md and the curves of --out from the runs on disk; nothing runs"
+    )
     parser.add_argument("--eval-freq", type=int)
     parser.add_argument("--eval-episodes", type=int)
     parser.add_argument("--window", type=int, help="env steps of the final window of the paper's statistic")
@@ -172,7 +187,7 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
             budget = profile.budget(name, env_id) if env_id in profile.envs else DEFAULT_STEPS
             if budget is None:
                 continue
-            for seed in range(args.seeds if args.seeds is not None else profile.seeds):
+            for seed in seeds(args, profile):
                 tasks.append(
                     RunTask(
                         name,
@@ -188,6 +203,13 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
                     )
                 )
     return tasks
+
+
+def seeds(args: argparse.Namespace, profile: Profile) -> list[int]:
+    """:return: ``--seed``'s seeds, else ``0 .. K-1`` with K from ``--seeds`` or the profile"""
+    if args.seed:
+        return list(dict.fromkeys(args.seed))
+    return list(range(args.seeds if args.seeds is not None else profile.seeds))
 
 
 def relabel(args: argparse.Namespace, profile: Profile, parser: argparse.ArgumentParser) -> None:
@@ -206,7 +228,8 @@ def relabel(args: argparse.Namespace, profile: Profile, parser: argparse.Argumen
         parser.error(f"--relabel moves every run of the label on --envs: --{', --'.join(selecting)} do not apply")
     out = Path(args.out)
     try:
-        moved = relabel_runs(out, args.envs, *args.relabel, args.why, checkpoint_root(args))
+        source, target = args.relabel
+        moved = relabel_runs(out, args.envs, source, target, args.why, checkpoint_root(args))
     except (RelabelError, RunLockedError) as error:
         raise SystemExit(str(error)) from None
     print("\n".join(moved))
@@ -251,6 +274,18 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.why:
         parser.error("--why goes with --relabel")
+    if args.seed is not None and args.seeds is not None:
+        parser.error("give --seed S [S ...] (these seeds) or --seeds K (0 .. K-1), not both")
+    if args.seed is not None and any(seed < 0 for seed in args.seed):
+        parser.error(f"--seed takes seeds >= 0, got {args.seed}")
+    if args.summarize:
+        out = Path(args.out)
+        envs = [env for env in envs_on_record(out, [], list(profile.envs)) if not args.envs or env in args.envs]
+        if not envs:
+            parser.error(f"--summarize: no runs under {out / 'runs'}")
+        summarize(out, envs, list(profile.labels or profile.algos), args.window or profile.window)
+        print(f"wrote {out / 'summary.md'} and the curves of {len(envs)} env(s) from the runs on disk")
+        return
     if not (args.envs or profile.envs):
         parser.error("give --envs or --profile")
     labels = select_labels(args, profile, parser)

@@ -129,7 +129,8 @@ def _run_in_processes(todo: list[RunTask], jobs: int, threads: int) -> Iterator[
         or ``("error", text)``
     """
     context = multiprocessing.get_context("spawn")
-    pending, running = list(todo), {}
+    pending = list(todo)
+    running: dict[Any, tuple[Any, RunTask, Connection]] = {}
     while pending or running:
         while pending and len(running) < jobs:
             task = pending.pop(0)

@@ -28,6 +28,7 @@ and the commits its runs ran on (from the runs' ``seed<k>.json``).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,7 @@ import numpy as np
 from sb3_diffrep.benchmark.recorder import load_runs
 from sb3_diffrep.benchmark.runinfo import finished_run_infos
 from sb3_diffrep.benchmark.stats import area_under_curve, interquartile_mean, interquartile_mean_ci, steps_to_reach
+from sb3_diffrep.checkpoint.archive import write_atomically
 
 _TABLE_HEADER = [
     "| algorithm | seeds | env steps | final return | IQM [95% CI] | AUC | steps to SAC's final | last-window mean "
@@ -70,7 +72,7 @@ def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     """Success rate by evaluation step (mean ± std over seeds), for the labels whose env reports ``is_success``."""
     rows = {}
     for label, runs in runs_by_label.items():
-        if "eval_success_rate" not in runs[0].dtype.names or np.all(np.isnan(runs[0]["eval_success_rate"])):
+        if "eval_success_rate" not in (runs[0].dtype.names or ()) or np.all(np.isnan(runs[0]["eval_success_rate"])):
             continue
         steps, rates = _common(runs, "eval_success_rate")
         rows[label] = (steps, rates.mean(axis=0), rates.std(axis=0))
@@ -180,7 +182,11 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
         title = env_id if not suffix else f"{env_id}\n({_WALL_CLOCK_NOTE})"
         axis.set(xlabel=xlabel, ylabel="evaluation return", title=title)
         axis.legend()
-        figure.savefig(out / f"curves_{env_id}{suffix}.png", bbox_inches="tight", dpi=120)
+        # Written whole or not at all: two commands on one folder never leave a torn file.
+        write_atomically(
+            out / f"curves_{env_id}{suffix}.png",
+            partial(figure.savefig, format="png", bbox_inches="tight", dpi=120),
+        )
         plt.close(figure)
     return [*lines, "", f"Curves: `curves_{env_id}.png`, `curves_{env_id}_wallclock.png` ({_WALL_CLOCK_NOTE}).", ""]
 
@@ -218,6 +224,5 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
     for env_id in envs:
         lines += _env_section(out, env_id, algos, window, plt)
     markdown = "\n".join(lines)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.md").write_text(markdown)
+    write_atomically(out / "summary.md", lambda handle: handle.write(markdown.encode()))
     return markdown

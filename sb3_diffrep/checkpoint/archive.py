@@ -53,7 +53,7 @@ def _fsync_directory(folder: Path) -> None:
         os.close(descriptor)
 
 
-def write_atomically(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> Path:
+def write_atomically(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -> Path:
     """
     Write a file so that it is either complete or absent: ``write`` fills a temporary file in the same folder, which
     is flushed, fsynced and renamed over ``path``; on any error the temporary file is removed and ``path`` untouched.

@@ -28,7 +28,7 @@ import pathlib
 from collections import defaultdict
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -43,7 +43,7 @@ from torch.nn import functional as F
 
 from sb3_diffrep.common import model_sampling
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
-from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic
+from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin
 from sb3_diffrep.common.representation_learner import RepresentationLearner
 from sb3_diffrep.common.settings import DiffRepSettings, upgrade_policy_kwargs
 from sb3_diffrep.common.validation import check_bool
@@ -154,7 +154,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
     critic: PsiCritic
     actor: Any  # the base algorithm's actor (SAC's, CrossQ's), with its ``optimizer``
     # SAC's temperature (the SAC-family algorithms set them; None for the others).
-    ent_coef_optimizer: th.optim.Optimizer | None = None
+    ent_coef_optimizer: th.optim.Adam | None = None
     log_ent_coef: th.Tensor | None = None
     ent_coef_tensor: th.Tensor
     target_entropy: float | str
@@ -199,7 +199,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
             )
         self.representation_learner = RepresentationLearner(
             self.representation,
-            self.policy.diffusion_target,  # type: ignore[attr-defined]
+            cast(RepresentationPolicyMixin, self.policy).diffusion_target,
             noise_schedule=self.noise_schedule,
             n_noise_levels=self.n_noise_levels,
             noise_scale=self.noise_scale,
@@ -213,7 +213,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
 
     def _create_aliases(self) -> None:
         super()._create_aliases()  # type: ignore[misc]
-        self.representation = self.policy.representation  # type: ignore[attr-defined]
+        self.representation = cast(RepresentationPolicyMixin, self.policy).representation
 
     def _detect_frame_stack(self) -> None:
         """

@@ -155,7 +155,7 @@ class DictStateTarget(DiffusionTarget):
         dims = []
         for key in self.keys:
             if key in self.encoders:
-                dims.append(int(self.encoders[key].features_dim))
+                dims.append(int(self.encoders[key].features_dim))  # type: ignore[arg-type]
                 continue
             space = _check_vector_space(f"the Dict key {key!r}", observation_space.spaces[key])
             self.frames[key] = _frame_count(stacked_frames, space, f"key {key!r}")

@@ -182,10 +182,11 @@ def _model_inputs(
     if isinstance(space, spaces.Dict) != isinstance(observations, dict):
         raise ValueError(f"observations must be {'a dict' if isinstance(space, spaces.Dict) else 'an array'} for {space}")
     if isinstance(observations, dict):
-        missing = [key for key in space.spaces if key not in observations]  # type: ignore[union-attr]
+        assert isinstance(space, spaces.Dict)
+        missing = [key for key in space.spaces if key not in observations]
         if missing:
             raise ValueError(f"observations lacks the keys {missing} of the observation space {space}")
-        observations = {key: np.asarray(observations[key]) for key in space.spaces}  # type: ignore[union-attr]
+        observations = {key: np.asarray(observations[key]) for key in space.spaces}
         batch = _batch_size({key: (value, space[key]) for key, value in observations.items()})
     else:
         observations = np.asarray(observations)
@@ -238,10 +239,10 @@ def _to_env_units(model: DiffRepModel, target: DiffusionTarget, samples: np.ndar
             dim = int(target.encoders[key].features_dim)  # type: ignore[arg-type]
             result[key] = samples[..., start : start + dim]
         else:
-            space = model.observation_space[key]
+            space = model.observation_space[key]  # type: ignore[index]
             dim = int(spaces.flatdim(space)) // target.frames[key]
-            rms = _key_rms(vec_normalize, key)
-            result[key] = _vector_part(space, target.frames[key], samples[..., start : start + dim], rms, vec_normalize)
+            key_rms = _key_rms(vec_normalize, key)
+            result[key] = _vector_part(space, target.frames[key], samples[..., start : start + dim], key_rms, vec_normalize)
         start += dim
     return result
 

@@ -7,6 +7,7 @@ builds ψ, the score head and the reward head (:class:`RepresentationPolicyMixin
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch as th
@@ -23,7 +24,7 @@ from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.common.score_heads import ScoreHead, make_score_head
 from sb3_diffrep.common.validation import check_arch, check_positive_int
 
-__all__ = ["REPRESENTATION_OPTIONS", "DiffRepRepresentation", "PsiCritic", "PsiNetwork", "RepresentationPolicyMixin"]
+__all__ = ["DiffRepRepresentation", "PsiCritic", "PsiNetwork", "RepresentationPolicyMixin"]
 
 
 class PsiNetwork(BaseModel):
@@ -164,25 +165,6 @@ class PsiCritic(BaseModel):
         return self.q_values(self.psi(obs, actions))
 
 
-#: Representation options of the policy constructors, set by :meth:`RepresentationPolicyMixin._set_representation_options`.
-REPRESENTATION_OPTIONS = (
-    "psi_dim",
-    "psi_net_arch",
-    "score_net_arch",
-    "rff_dim",
-    "rff_kind",
-    "layer_norm",
-    "representation_activation_fn",
-    "score_model",
-    "noise_embedding",
-    "noise_embedding_dim",
-    "reward_head",
-    "stacked_frames",
-    "representation_lr",
-    "psi_input_embedding",
-)
-
-
 class RepresentationPolicyMixin:
     """
     The representation side of a Diff-SR policy (``DiffRepSACPolicy``, ``DiffRepCrossQPolicy``): its options, checked
@@ -194,8 +176,10 @@ class RepresentationPolicyMixin:
     action_space: spaces.Space
     normalize_images: bool
     device: th.device
+    representation: DiffRepRepresentation
     diffusion_target: DiffusionTarget
     diffusion_target_keys: list[str] | None
+    make_features_extractor: Callable[[], BaseFeaturesExtractor]
 
     def _set_representation_options(
         self,

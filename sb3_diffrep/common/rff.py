@@ -17,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 RFF_KINDS = ("sin", "sincos")
@@ -26,7 +27,7 @@ class RandomFourierFeatures(nn.Module):
     """
     Learnable frequency layer: ``sin(Ωx + b)`` (2024 code) or ``[sin(Ωx + b), cos(Ωx + b)]`` (2025 code).
 
-    :param input_dim: Dimension of the input (``feature_dim`` of ψ)
+    :param input_dim: Dimension of the input (``psi_dim``, the dimension of ψ)
     :param n_frequencies: Number of frequencies (rows of ``Ω``)
     :param kind: ``"sin"`` or ``"sincos"``
     """
@@ -74,21 +75,15 @@ class RFFHead(nn.Module):
             raise ValueError("critic_net_arch must have at least one hidden layer (φ = ELU(W · RFF(ψ)))")
         self.input_norm: nn.Module = nn.LayerNorm(input_dim) if layer_norm else nn.Identity()
         self.rff = RandomFourierFeatures(input_dim, n_frequencies, kind)
-        layers: list[nn.Module] = []
-        last_dim = self.rff.output_dim
-        for i, width in enumerate(net_arch):
-            layers.append(nn.Linear(last_dim, width))
-            if layer_norm:
-                layers.append(nn.LayerNorm(width))
-            if i < len(net_arch) - 1:
-                layers.append(activation_fn())
-            last_dim = width
+        layers = create_mlp(
+            self.rff.output_dim, -1, net_arch, activation_fn, post_linear_modules=[nn.LayerNorm] if layer_norm else None
+        )
         # The last hidden layer is kept apart from its activation so that the (pre-activation) features can be
         # regularised; see ``features``.
-        self.hidden = nn.Sequential(*layers)
+        self.hidden = nn.Sequential(*layers[:-1])
         self.activation = activation_fn()
-        self.output = nn.Linear(last_dim, 1)
-        self.features_dim = last_dim
+        self.output = nn.Linear(net_arch[-1], 1)
+        self.features_dim = net_arch[-1]
 
     def features(self, psi: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -132,14 +127,11 @@ class PreNormRFFHead(nn.Module):
         if len(net_arch) == 0:
             raise ValueError("critic_net_arch must have at least one hidden layer (φ = act(W · norm(RFF(ψ))))")
         self.rff = RandomFourierFeatures(input_dim, n_frequencies, kind)
-        layers: list[nn.Module] = []
-        last_dim = self.rff.output_dim
-        for width in net_arch:
-            layers += [norm_layer(last_dim), nn.Linear(last_dim, width), activation_fn()]
-            last_dim = width
-        self.hidden = nn.Sequential(*layers)
-        self.output = nn.Sequential(norm_layer(last_dim), nn.Linear(last_dim, 1))
-        self.features_dim = last_dim
+        # create_mlp calls each pre-linear module with the width it normalises (norm_layer is such a callable).
+        layers = create_mlp(self.rff.output_dim, 1, net_arch, activation_fn, pre_linear_modules=[norm_layer])  # type: ignore[list-item]
+        self.hidden = nn.Sequential(*layers[: 3 * len(net_arch)])  # (norm → Linear → act) per hidden layer
+        self.output = nn.Sequential(*layers[3 * len(net_arch) :])  # norm → Linear(1)
+        self.features_dim = net_arch[-1]
 
     def features(self, psi: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """

@@ -51,9 +51,7 @@ class NoiseEmbedding(nn.Module):
             # 10000^(−i/half), i = 0 .. half − 1, as in the 2025 code (DDPM's embedding divides by half − 1)
             frequencies = th.exp(-math.log(10_000.0) * th.arange(half, dtype=th.float32) / half)
             self.register_buffer("frequencies", frequencies, persistent=False)
-            self.mlp = nn.Sequential(
-                nn.Linear(embedding_dim, 2 * embedding_dim), nn.Mish(), nn.Linear(2 * embedding_dim, embedding_dim)
-            )
+            self.mlp = nn.Sequential(*create_mlp(embedding_dim, embedding_dim, [2 * embedding_dim], nn.Mish))
 
     def forward(self, levels: th.Tensor, alpha_bar: th.Tensor) -> th.Tensor:
         """

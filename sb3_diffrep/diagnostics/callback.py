@@ -97,7 +97,8 @@ class RepresentationDiagnosticsCallback(BaseCallback):
         check_model_and_env(self.model, self._env)
 
     def _on_step(self) -> bool:
-        if self.n_calls % self.eval_freq == 0 and self.model.replay_buffer is not None and self.model.replay_buffer.size() > 1:
+        buffer = getattr(self.model, "replay_buffer", None)  # off-policy models only
+        if self.n_calls % self.eval_freq == 0 and buffer is not None and buffer.size() > 1:
             self.evaluate()
         return True
 

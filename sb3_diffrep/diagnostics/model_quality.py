@@ -243,7 +243,8 @@ def collect_segments(
     :param deterministic: Whether the policy's actions are deterministic
     :return: ``(observations (n, length + 1, S), actions (n, length, dim(A)))``, actions in env units
     """
-    observations, actions = [], []
+    observations: list[np.ndarray] = []
+    actions: list[np.ndarray] = []
     for attempt in range(10 * n_segments):
         if len(observations) == n_segments:
             break

@@ -177,7 +177,7 @@ def monte_carlo_q(
             actions = np.zeros((len(envs), *action_space.shape), dtype=action_space.dtype)
             actions[indices] = _epsilon_actions(policy(batch), epsilon, action_space, rng)
         for i in np.flatnonzero(active):
-            observations[i], reward, terminated, truncated, _ = envs[i].step(actions[i])
+            observations[i], reward, terminated, truncated, _ = envs[int(i)].step(actions[i])
             returns[i] += gamma**t * float(reward)
             active[i] = not (terminated or truncated)
             if t == 0 and i == 0:
@@ -203,7 +203,9 @@ def _collect_start_pairs(
     """
     action_space = env.action_space
     assert isinstance(action_space, spaces.Box)
-    observations, actions, states = [], [], []
+    observations: list[np.ndarray] = []
+    actions: list[np.ndarray] = []
+    states: list[Any] = []
     while len(states) < n_states:
         obs, _ = env.reset(seed=seed + len(states))
         ended = False
@@ -267,6 +269,7 @@ def _check_model_and_env(model: Any, env: gym.Env) -> None:
             f"Env mismatch: the env has observation space {env.observation_space} and action space {env.action_space}, "
             f"the model {model.observation_space} and {model.action_space}"
         )
+    assert isinstance(env.action_space, spaces.Box)
     if not np.all(np.isfinite(env.action_space.low)) or not np.all(np.isfinite(env.action_space.high)):
         raise ValueError(f"π_ε draws uniform actions: the action space must be bounded, got {env.action_space}")
 
@@ -402,4 +405,4 @@ def q_expressiveness_probe(
         for name, phi in feature_sets.items()
     }
     reward_fits = {name: ridge_probe(phi, rewards, ridge_lambda, train_fraction, seed) for name, phi in feature_sets.items()}
-    return ProbeResult(epsilons, q_fits, reward_fits, values, errors, rewards, settings)
+    return ProbeResult(list(epsilons), q_fits, reward_fits, values, errors, rewards, settings)

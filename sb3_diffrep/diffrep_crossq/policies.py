@@ -18,7 +18,6 @@ from torch import nn
 
 from sb3_diffrep.common.diffusion_targets import DiffusionTarget
 from sb3_diffrep.common.policies import (
-    REPRESENTATION_OPTIONS,
     DiffRepRepresentation,
     PsiCritic,
     PsiNetwork,
@@ -218,7 +217,6 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
         representation_lr: float | Schedule = 3e-4,
         psi_input_embedding: int | None = None,
     ):
-        arguments = locals()
         check_action_space(action_space, "DiffRepCrossQ")
         check_observation_space(observation_space)
         if not check_bool("policy_kwargs['batch_norm']", batch_norm):
@@ -234,7 +232,7 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
         self.psi_batch_norm = check_bool("policy_kwargs['psi_batch_norm']", psi_batch_norm)
         if net_arch is None:
             net_arch = copy.deepcopy(DEFAULT_NET_ARCH)
-        actor_arch, critic_arch = get_actor_critic_arch(net_arch)
+        _, critic_arch = get_actor_critic_arch(net_arch)
         self.critic_net_arch = check_arch(
             "policy_kwargs['critic_net_arch']", critic_arch if critic_net_arch is None else critic_net_arch, False
         )
@@ -243,7 +241,21 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
             "policy_kwargs['reward_net_arch']", [256] if reward_net_arch is None else reward_net_arch, False
         )
         self._set_representation_options(
-            **{name: arguments[name] for name in REPRESENTATION_OPTIONS}, reward_net_arch=reward_net_arch
+            psi_dim=psi_dim,
+            psi_net_arch=psi_net_arch,
+            score_net_arch=score_net_arch,
+            rff_dim=rff_dim,
+            rff_kind=rff_kind,
+            layer_norm=layer_norm,
+            representation_activation_fn=representation_activation_fn,
+            score_model=score_model,
+            noise_embedding=noise_embedding,
+            noise_embedding_dim=noise_embedding_dim,
+            reward_head=reward_head,
+            stacked_frames=stacked_frames,
+            representation_lr=representation_lr,
+            psi_input_embedding=psi_input_embedding,
+            reward_net_arch=reward_net_arch,
         )
         self.diffusion_target_keys = None
         if representation_optimizer_kwargs is None:
@@ -289,7 +301,7 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
             self.observation_space,
             self.action_space,  # type: ignore[arg-type]
             psi=self.representation.psi,
-            n_critics=self.critic_kwargs["n_critics"],
+            n_critics=int(self.critic_kwargs["n_critics"]),  # type: ignore[call-overload]
             rff_dim=self.rff_dim,
             net_arch=self.critic_net_arch,
             rff_kind=self.rff_kind,
@@ -297,7 +309,7 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
             psi_batch_norm=self.psi_batch_norm,
             batch_norm_momentum=self.batch_norm_params["batch_norm_momentum"],
             batch_norm_eps=self.batch_norm_params["batch_norm_eps"],
-            renorm_warmup_steps=self.batch_norm_params["renorm_warmup_steps"],
+            renorm_warmup_steps=int(self.batch_norm_params["renorm_warmup_steps"]),
         ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

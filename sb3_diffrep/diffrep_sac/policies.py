@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import warnings
-from typing import Any
+from typing import Any, cast
 
 import torch as th
 from gymnasium import spaces
@@ -20,7 +19,6 @@ from torch import nn
 
 from sb3_diffrep.common.diffusion_targets import DictStateTarget, DiffusionTarget, LatentTarget
 from sb3_diffrep.common.policies import (
-    REPRESENTATION_OPTIONS,
     DiffRepRepresentation,
     PsiCritic,
     PsiNetwork,
@@ -33,7 +31,6 @@ from sb3_diffrep.common.settings import PSI_TARGET_MODES
 
 __all__ = [
     "PSI_TARGET_MODES",
-    "REPRESENTATION_OPTIONS",
     "CnnPolicy",
     "DiffRepActor",
     "DiffRepCnnPolicy",
@@ -105,12 +102,6 @@ class DiffRepCritic(PsiCritic):
             [RFFHead(psi.psi_dim, rff_dim, net_arch, kind=rff_kind, layer_norm=layer_norm) for _ in range(n_critics)]
         )
 
-    @property
-    def heads(self) -> list[RFFHead]:
-        """Deprecated name of ``q_networks``."""
-        warnings.warn("DiffRepCritic.heads is deprecated: use q_networks", DeprecationWarning, stacklevel=2)
-        return list(self.q_networks)  # type: ignore[arg-type]
-
 
 class DiffRepActor(Actor):
     """
@@ -147,7 +138,7 @@ class DiffRepActor(Actor):
             if self.use_sde:
                 raise ValueError("policy_kwargs['actor_log_std_bounds'] cannot be combined with use_sde=True")
             # SB3's clamp to [−20, 2] afterwards leaves values in [−5, 2] unchanged.
-            self.log_std = nn.Sequential(self.log_std, TanhRescale(*self.log_std_bounds))
+            self.log_std = nn.Sequential(cast(nn.Module, self.log_std), TanhRescale(*self.log_std_bounds))  # type: ignore[assignment]
         if ortho_init:
             self.apply(orthogonal_init)
 
@@ -166,23 +157,6 @@ class DiffRepActor(Actor):
             detach_features=self.detach_features,
         )
         return data
-
-
-#: Arguments that DiffRepSACPolicy passes on to SACPolicy unchanged (``optimizer_kwargs`` gets a default first).
-_SAC_POLICY_ARGUMENTS = (
-    "net_arch",
-    "activation_fn",
-    "use_sde",
-    "log_std_init",
-    "use_expln",
-    "clip_mean",
-    "features_extractor_class",
-    "features_extractor_kwargs",
-    "normalize_images",
-    "optimizer_class",
-    "n_critics",
-    "share_features_extractor",
-)
 
 
 class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
@@ -291,23 +265,51 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
         actor_layer_norm: bool = False,
         actor_ortho_init: bool = False,
     ):
-        arguments = locals()
         check_action_space(action_space)
         check_bool("policy_kwargs['share_features_extractor']", share_features_extractor)
         self.critic_net_arch = _critic_arch(critic_net_arch, net_arch)
         self.n_critics = check_positive_int("policy_kwargs['n_critics']", n_critics)
         self._set_representation_options(
-            **{name: arguments[name] for name in REPRESENTATION_OPTIONS}, reward_net_arch=self.critic_net_arch
+            psi_dim=psi_dim,
+            psi_net_arch=psi_net_arch,
+            score_net_arch=score_net_arch,
+            rff_dim=rff_dim,
+            rff_kind=rff_kind,
+            layer_norm=layer_norm,
+            representation_activation_fn=representation_activation_fn,
+            score_model=score_model,
+            noise_embedding=noise_embedding,
+            noise_embedding_dim=noise_embedding_dim,
+            reward_head=reward_head,
+            stacked_frames=stacked_frames,
+            representation_lr=representation_lr,
+            psi_input_embedding=psi_input_embedding,
+            reward_net_arch=self.critic_net_arch,
         )
         self.psi_target_mode, self.critic_trains_psi = _check_psi_routing(psi_target_mode, critic_trains_psi)
         self.diffusion_target_keys = None if diffusion_target_keys is None else list(diffusion_target_keys)
-        self.actor_options = dict(
-            log_std_bounds=actor_log_std_bounds, layer_norm=actor_layer_norm, ortho_init=actor_ortho_init
-        )
+        self.actor_log_std_bounds = actor_log_std_bounds
+        self.actor_layer_norm, self.actor_ortho_init = actor_layer_norm, actor_ortho_init
         if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
             optimizer_kwargs = dict(fused=True)  # one kernel per step, not a loop over the parameters (perf-notes)
-        sac_arguments = {name: arguments[name] for name in _SAC_POLICY_ARGUMENTS}
-        super().__init__(observation_space, action_space, lr_schedule, **sac_arguments, optimizer_kwargs=optimizer_kwargs)
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            use_sde=use_sde,
+            log_std_init=log_std_init,
+            use_expln=use_expln,
+            clip_mean=clip_mean,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            n_critics=n_critics,
+            share_features_extractor=share_features_extractor,
+        )
 
     def _build(self, lr_schedule: Schedule) -> None:
         if self.share_features_extractor:
@@ -349,7 +351,13 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> DiffRepActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         detach_features = features_extractor is not None  # a shared extractor: ψ's
-        return DiffRepActor(**actor_kwargs, **self.actor_options, detach_features=detach_features).to(self.device)
+        return DiffRepActor(
+            **actor_kwargs,
+            log_std_bounds=self.actor_log_std_bounds,
+            layer_norm=self.actor_layer_norm,
+            ortho_init=self.actor_ortho_init,
+            detach_features=detach_features,
+        ).to(self.device)
 
     def make_critic(  # type: ignore[override]
         self, features_extractor: BaseFeaturesExtractor | None = None, psi: PsiNetwork | None = None
@@ -380,9 +388,9 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
             psi_target_mode=self.psi_target_mode,
             critic_trains_psi=self.critic_trains_psi,
             diffusion_target_keys=self.diffusion_target_keys,
-            actor_log_std_bounds=self.actor_options["log_std_bounds"],
-            actor_layer_norm=self.actor_options["layer_norm"],
-            actor_ortho_init=self.actor_options["ortho_init"],
+            actor_log_std_bounds=self.actor_log_std_bounds,
+            actor_layer_norm=self.actor_layer_norm,
+            actor_ortho_init=self.actor_ortho_init,
         )
         return data
 
@@ -427,7 +435,7 @@ class DiffRepCnnPolicy(DiffRepSACPolicy):
         **kwargs: Any,
     ) -> None:
         super().__init__(
-            observation_space, action_space, lr_schedule, *args, features_extractor_class=features_extractor_class, **kwargs
+            observation_space, action_space, lr_schedule, *args, features_extractor_class=features_extractor_class, **kwargs  # type: ignore[misc]
         )
 
 
@@ -450,7 +458,7 @@ class DiffRepMultiInputPolicy(DiffRepSACPolicy):
         **kwargs: Any,
     ) -> None:
         super().__init__(
-            observation_space, action_space, lr_schedule, *args, features_extractor_class=features_extractor_class, **kwargs
+            observation_space, action_space, lr_schedule, *args, features_extractor_class=features_extractor_class, **kwargs  # type: ignore[misc]
         )
 
 
