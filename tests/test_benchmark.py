@@ -185,3 +185,34 @@ def test_seed_options_refuse_what_they_cannot_mean(tmp_path, capsys, argv, probl
     with pytest.raises(SystemExit):
         main([*argv, "--envs", "Pendulum-v1", "--out", str(tmp_path)])
     assert problem in capsys.readouterr().err
+
+
+def _write_run(folder, seed, steps, returns):
+    """A finished run's CSV (the columns the summary reads) and its ``.done`` marker."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = ["step,eval_return_mean,eval_return_std,wall_time_s,env_steps_per_s,peak_memory_mb,eval_success_rate"]
+    rows += [f"{step},{value},0,{step / 10},10,1,nan" for step, value in zip(steps, returns, strict=True)]
+    (folder / f"seed{seed}.csv").write_text("\n".join(rows) + "\n")
+    (folder / f"seed{seed}.done").touch()
+
+
+def test_price_of_partial_observability(tmp_path):
+    from sb3_diffrep.benchmark.stats import ratio_of_means_ci
+    from sb3_diffrep.benchmark.summary import price_of_partial_observability
+
+    out, reference = tmp_path / "pomdp", tmp_path / "standard"
+    for seed, final in enumerate([100.0, 200.0]):
+        _write_run(out / "runs" / "Hopper-MaskedVel-v5" / "sac", seed, [5000, 10000], [50.0, final])
+    for seed, value in enumerate([300.0, 400.0, 500.0]):  # read at the masked runs' last step, 10000
+        _write_run(reference / "runs" / "Hopper-v5" / "sac", seed, [5000, 15000], [value - 100, value + 100])
+    _write_run(reference / "runs" / "Hopper-v5" / "crossq", 0, [5000], [1.0])  # never reaches 10000: not a reference
+    _write_run(out / "runs" / "Hopper-MaskedVel-v5" / "crossq", 0, [5000, 10000], [1.0, 2.0])
+    lines = price_of_partial_observability(out, reference, ["Hopper-MaskedVel-v5", "Pendulum-v1"], ["sac", "crossq"])
+    rows = [line for line in lines if line.startswith("| Hopper")]
+    ratio, low, high = ratio_of_means_ci(np.array([100.0, 200.0]), np.array([300.0, 400.0, 500.0]))
+    assert ratio == pytest.approx(150 / 400) and low <= ratio <= high
+    assert rows == [
+        f"| Hopper-MaskedVel-v5 | sac | 2/3 | 10000 | 150.0 ± 50.0 | 400.0 ± 81.6 | 0.38 [{low:.2f}, {high:.2f}] |"
+    ]
+    with pytest.raises(ValueError, match="must be > 0"):
+        ratio_of_means_ci(np.array([1.0, 2.0]), np.array([-1.0, -2.0]))

@@ -28,7 +28,7 @@ For short budgets the warm-up (``learning_starts``) of every algorithm is capped
 
     python -m sb3_diffrep.benchmark --profile standard --jobs 2 --out docs/results/standard   # MuJoCo suite, CrossQ
     python -m sb3_diffrep.benchmark --profile pomdp --seed 1 --out bench_pomdp   # only seed 1 (split a campaign)
-    python -m sb3_diffrep.benchmark --profile pomdp --summarize --out bench_pomdp   # summary.md from the runs alone
+    python -m sb3_diffrep.benchmark --profile pomdp --summarize --out bench_pomdp --reference docs/results/standard
 
 ``--seed S [S ...]`` runs exactly those seeds (``--seeds K``: ``0 .. K-1``), so that machines can share a campaign and
 their folders be merged; ``--summarize`` writes ``summary.md`` and the curves from the runs on disk and runs nothing
@@ -78,6 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--summarize", action="store_true", help="write summary.md and the curves of --out from the runs on disk; nothing runs"
+    )
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        metavar="DIR",
+        help="results folder of the fully observed tasks (e.g. docs/results/standard): the summary adds the price of "
+        "partial observability of the -MaskedVel-v5 tasks",
     )
     parser.add_argument("--eval-freq", type=int)
     parser.add_argument("--eval-episodes", type=int)
@@ -283,7 +290,7 @@ def main(argv: list[str] | None = None) -> None:
         envs = [env for env in envs_on_record(out, [], list(profile.envs)) if not args.envs or env in args.envs]
         if not envs:
             parser.error(f"--summarize: no runs under {out / 'runs'}")
-        summarize(out, envs, list(profile.labels or profile.algos), args.window or profile.window)
+        summarize(out, envs, list(profile.labels or profile.algos), args.window or profile.window, args.reference)
         print(f"wrote {out / 'summary.md'} and the curves of {len(envs)} env(s) from the runs on disk")
         return
     if not (args.envs or profile.envs):
@@ -297,7 +304,13 @@ def main(argv: list[str] | None = None) -> None:
     # Every env and label on record in the folder, the profile's in its order: a command on a subset keeps the rest.
     envs = envs_on_record(Path(args.out), [task.env_id for task in tasks], list(profile.envs))
     print(
-        summarize(Path(args.out), envs, list(dict.fromkeys([*(profile.labels or {}), *labels])), args.window or profile.window)
+        summarize(
+            Path(args.out),
+            envs,
+            list(dict.fromkeys([*(profile.labels or {}), *labels])),
+            args.window or profile.window,
+            args.reference,
+        )
     )
     if problems:
         raise SystemExit(f"{len(problems)} run(s) did not finish:\n" + "\n".join(problems))

@@ -51,3 +51,30 @@ def steps_to_reach(steps: np.ndarray, curve: np.ndarray, target: float) -> int |
     """:return: The first evaluation step at which ``curve`` is >= ``target``, ``None`` if it never is"""
     reached = np.flatnonzero(curve >= target)
     return int(steps[reached[0]]) if len(reached) else None
+
+
+def ratio_of_means_ci(numerator: np.ndarray, denominator: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
+    """
+    ``mean(numerator) / mean(denominator)`` with a 95% percentile-bootstrap confidence interval, the two samples
+    resampled independently (e.g. per-seed returns on a masked task over those on its fully observed task).
+
+    :param numerator: One score per seed
+    :param denominator: One score per seed (its mean must be > 0)
+    :param seed: Seed of the bootstrap
+    :return: ``(ratio, low, high)``; the interval is ``(nan, nan)`` when a sample has fewer than 2 seeds
+    :raises ValueError: If the denominator's mean is not positive (a ratio of returns then means nothing)
+    """
+    from scipy import stats
+
+    if np.mean(denominator) <= 0:
+        raise ValueError(f"The denominator's mean must be > 0 for a ratio, got {np.mean(denominator)}")
+
+    def ratio(top: np.ndarray, bottom: np.ndarray, axis: int = -1) -> np.ndarray:
+        return np.mean(top, axis=axis) / np.mean(bottom, axis=axis)
+
+    if min(len(numerator), len(denominator)) < 2:
+        return float(ratio(numerator, denominator)), float("nan"), float("nan")
+    result = stats.bootstrap(
+        (numerator, denominator), ratio, n_resamples=2000, confidence_level=0.95, method="percentile", random_state=seed
+    )
+    return float(ratio(numerator, denominator)), float(result.confidence_interval.low), float(result.confidence_interval.high)

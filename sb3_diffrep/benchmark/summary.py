@@ -23,6 +23,13 @@ Plots: ``curves_<env>.png`` against env steps, ``curves_<env>_wallclock.png`` ag
 of the time of each evaluation). Wall-clock curves compare algorithms only when every run had a core to itself
 (e.g. ``--jobs 2`` on 2 cores and nothing else running). A settings section lists each label's effective settings
 and the commits its runs ran on (from the runs' ``seed<k>.json``).
+
+With a ``reference`` folder (the results of the fully observed tasks, e.g. ``docs/results/standard``), a last
+section gives **the price of partial observability** of every label on every ``-MaskedVel-v5`` task: its final return
+there over its return on the fully observed task at the same env step (each reference seed's evaluation curve read at
+the masked runs' last step), mean over seeds over mean over seeds, with a percentile-bootstrap 95% interval that
+resamples both sets of seeds (:func:`~sb3_diffrep.benchmark.stats.ratio_of_means_ci`); 1 means no loss. Labels
+without reference runs that reach that step, or whose reference mean is not positive, are left out.
 """
 
 from __future__ import annotations
@@ -36,8 +43,15 @@ import numpy as np
 
 from sb3_diffrep.benchmark.recorder import load_runs
 from sb3_diffrep.benchmark.runinfo import finished_run_infos
-from sb3_diffrep.benchmark.stats import area_under_curve, interquartile_mean, interquartile_mean_ci, steps_to_reach
+from sb3_diffrep.benchmark.stats import (
+    area_under_curve,
+    interquartile_mean,
+    interquartile_mean_ci,
+    ratio_of_means_ci,
+    steps_to_reach,
+)
 from sb3_diffrep.checkpoint.archive import write_atomically
+from sb3_diffrep.envs import base_env_id
 
 _TABLE_HEADER = [
     "| algorithm | seeds | env steps | final return | IQM [95% CI] | AUC | steps to SAC's final | last-window mean "
@@ -205,7 +219,51 @@ def envs_on_record(out: Path, envs: Sequence[str], order: Sequence[str] = ()) ->
     return [env for env in dict.fromkeys([*order, *sorted(wanted)]) if env in wanted]
 
 
-def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
+def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[str], algos: list[str]) -> list[str]:
+    """
+    :param out: Results folder with ``-MaskedVel-v5`` runs
+    :param reference: Results folder with the fully observed tasks' runs (same labels)
+    :param envs: Gymnasium ids (those without a fully observed task are skipped)
+    :param algos: Run labels to report first (see :func:`summarize`)
+    :return: The markdown section (see the module docstring); empty when no label has both
+    """
+    rows = []
+    for env_id in envs:
+        base = base_env_id(env_id)
+        if base == env_id:
+            continue
+        for label in _labels_found(out, env_id, algos):
+            masked, full = load_runs(out, env_id, label), load_runs(reference, base, label)
+            if not masked:
+                continue
+            step = min(int(run["step"][-1]) for run in masked)
+            full = [run for run in full if run["step"][-1] >= step]
+            observed = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in full])
+            if len(full) == 0 or observed.mean() <= 0:
+                continue
+            finals = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in masked])
+            ratio, low, high = ratio_of_means_ci(finals, observed)
+            interval = "–" if np.isnan(low) else f"[{low:.2f}, {high:.2f}]"
+            rows.append(
+                f"| {env_id} | {label} | {len(masked)}/{len(full)} | {step} | {finals.mean():.1f} ± {finals.std():.1f} | "
+                f"{observed.mean():.1f} ± {observed.std():.1f} | {ratio:.2f} {interval} |"
+            )
+    if not rows:
+        return []
+    header = [
+        "## The price of partial observability",
+        "",
+        f"Final return on the masked task over the fully observed task's at the same env step (fully observed runs: "
+        f"`{reference}`); mean ± std over seeds, ratio of the means with a 95% bootstrap interval over both sets of "
+        "seeds (1: no loss).",
+        "",
+        "| task | algorithm | seeds (masked/full) | env steps | masked | fully observed | ratio [95% CI] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    return [*header, *rows, ""]
+
+
+def summarize(out: Path, envs: list[str], algos: list[str], window: int, reference: Path | None = None) -> str:
     """
     Write ``summary.md`` and the plots of every env (see the module docstring); return the markdown.
 
@@ -213,6 +271,7 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
     :param envs: Gymnasium ids
     :param algos: Run labels to report first; other labels found under ``runs/<env>/`` follow
     :param window: Env steps of the final window of the paper's statistic
+    :param reference: Results folder of the fully observed tasks, for the price of partial observability
     :return: The markdown
     """
     import matplotlib
@@ -223,6 +282,8 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int) -> str:
     lines = ["# Benchmark summary", ""]
     for env_id in envs:
         lines += _env_section(out, env_id, algos, window, plt)
+    if reference is not None:
+        lines += price_of_partial_observability(out, reference, envs, algos)
     markdown = "\n".join(lines)
     write_atomically(out / "summary.md", lambda handle: handle.write(markdown.encode()))
     return markdown
