@@ -28,6 +28,7 @@ from typing import Any
 
 import optuna
 import rl_zoo3
+import rl_zoo3.callbacks
 import rl_zoo3.enjoy
 import rl_zoo3.train
 from rl_zoo3.exp_manager import ExperimentManager
@@ -114,11 +115,39 @@ def sample_diffrep_sac_params(trial: optuna.Trial, n_actions: int, n_envs: int, 
     return hyperparams
 
 
+class ParallelTrainCallback(rl_zoo3.callbacks.ParallelTrainCallback):
+    """
+    rl_zoo3's ``ParallelTrainCallback`` (gradient steps in a second thread while the first collects) for any SB3
+    off-policy algorithm. rl_zoo3 2.9 reloads the model as SAC or TQC, chosen by ``isinstance``: a DiffRepSAC came
+    back as a plain SAC ("Key representation.optimizer is an invalid object name") and other algorithms were refused.
+    Here the zoo's own code runs with the model's class in the place of ``SAC``. The zoo entry point uses it wherever
+    an entry or ``-params`` names ``rl_zoo3.callbacks.ParallelTrainCallback``.
+    """
+
+    @contextlib.contextmanager
+    def _for_this_algorithm(self) -> Iterator[None]:
+        saved = rl_zoo3.callbacks.SAC
+        rl_zoo3.callbacks.SAC = type(self.model)  # type: ignore[misc,assignment]
+        try:
+            yield
+        finally:
+            rl_zoo3.callbacks.SAC = saved  # type: ignore[misc]
+
+    def _init_callback(self) -> None:
+        with self._for_this_algorithm():
+            super()._init_callback()
+
+    def _on_rollout_end(self) -> None:
+        with self._for_this_algorithm():
+            super()._on_rollout_end()
+
+
 class DiffRepExperimentManager(ExperimentManager):
     """
     The zoo's ExperimentManager, telling the DiffRepSAC sampler which ``policy_kwargs`` the YAML entry has, and
     evaluating on the YAML entry's ``env_kwargs`` when no ``--eval-env-kwargs`` are given (rl_zoo3 2.9 binds the eval
-    env's kwargs before it reads the entry, so e.g. the 27-dim ``Ant-v5`` entry was evaluated on the 105-dim Ant).
+    env's kwargs before it reads the entry, so e.g. the 27-dim ``Ant-v5`` entry was evaluated on the 105-dim Ant), and
+    running rl_zoo3's ``ParallelTrainCallback`` as :class:`ParallelTrainCallback`, which reloads any algorithm.
     """
 
     def objective(self, trial: optuna.Trial) -> float:
@@ -130,6 +159,10 @@ class DiffRepExperimentManager(ExperimentManager):
         processed = super()._preprocess_hyperparams(hyperparams)
         if self._eval_env_kwargs_args is None:
             self.eval_env_kwargs = self.env_kwargs
+        callbacks = processed[2]
+        for i, callback in enumerate(callbacks):
+            if type(callback) is rl_zoo3.callbacks.ParallelTrainCallback:
+                callbacks[i] = ParallelTrainCallback(callback.gradient_steps, callback.verbose, callback.sleep_time)
         return processed
 
 

@@ -246,7 +246,7 @@ class _SpaceEnv(gym.Env):
         (dict(policy_kwargs=dict(batch_norm=False)), ValueError, "batch_norm"),
         (dict(policy_kwargs=dict(psi_batch_norm=1)), ValueError, "psi_batch_norm"),
         (dict(policy_kwargs=dict(share_features_extractor=True)), ValueError, "share_features_extractor"),
-        (dict(policy_kwargs=dict(critic_net_arch=[])), ValueError, "critic_net_arch"),
+        (dict(policy_kwargs=dict(critic_net_arch=[0])), ValueError, "critic_net_arch"),
         (dict(n_steps=3), ValueError, "n_steps"),
         (dict(no_such_argument=1), TypeError, "no_such_argument"),
     ],

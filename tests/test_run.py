@@ -10,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_diffrep import DiffRepSAC
+from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
 from sb3_diffrep.diffrep_sac import VARIANTS
 from tests.helpers import tiny_kwargs
 
@@ -181,3 +181,16 @@ def test_library_defaults():
     assert model.psi_tau == 0.02  # follows tau unless set
     assert model.exploration_epsilon == 0.0 and model.psi_target_mode == "online" and not model.critic_trains_psi
     assert model.representation.reward_head is not None and model.check_finite
+
+
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepCrossQ])
+def test_no_hidden_layers_is_a_linear_q_on_the_random_fourier_features(algorithm):
+    # SB3's test_custom_offpolicy passes net_arch=[] (SAC accepts it): the actor has no hidden layer, and each Q head is
+    # linear on RFF(ψ) (DiffRepCrossQ: batch-renormalised, then linear), the paper's linear Q
+    model = algorithm("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[]))
+    head = model.critic.q_networks[0]
+    assert head.features_dim == head.rff.output_dim and len(head.hidden) == 0
+    linear = [module for module in head.modules() if isinstance(module, th.nn.Linear) and module is not head.rff.frequencies]
+    assert [(layer.in_features, layer.out_features) for layer in linear] == [(head.rff.output_dim, 1)]
+    model.learn(100)
+    assert model._n_updates > 0

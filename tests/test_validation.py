@@ -59,7 +59,7 @@ class _DiscreteObsEnv(_DictObsEnv):
         (dict(policy_kwargs=dict(psi_input_embedding=0)), "psi_input_embedding"),
         (dict(policy_kwargs=dict(psi_net_arch=[0])), "psi_net_arch"),
         (dict(policy_kwargs=dict(score_net_arch="big")), "score_net_arch"),
-        (dict(policy_kwargs=dict(critic_net_arch=[])), "critic_net_arch"),
+        (dict(policy_kwargs=dict(critic_net_arch=[-1])), "critic_net_arch"),
         (dict(policy_kwargs=dict(rff_dim=0)), "rff_dim"),
         (dict(policy_kwargs=dict(rff_kind="cos")), "rff_kind"),
         (dict(policy_kwargs=dict(n_critics=0)), "n_critics"),

@@ -10,7 +10,7 @@ import optuna
 import pytest
 import yaml
 
-from sb3_diffrep import DiffRepSAC
+from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
 from sb3_diffrep.zoo import (
     ALGO_NAME,
     convert_diffrep_sac_params,
@@ -233,3 +233,22 @@ def test_eval_env_takes_the_entry_env_kwargs(tmp_path, eval_env_kwargs, eval_dim
     manager._preprocess_hyperparams(hyperparams)
     assert manager.create_envs(1, no_log=True).observation_space.shape == (27,)
     assert manager.create_envs(1, eval_env=True, no_log=True).observation_space.shape == (eval_dim,)
+
+
+@pytest.mark.parametrize(
+    "algo, tiny",
+    [
+        (ALGO_NAME, TINY_PARAMS[1:]),
+        ("diffrep_crossq", ["learning_starts:50", "batch_size:32", "policy_kwargs:dict(net_arch=[16],psi_dim=8,rff_dim=8)"]),
+    ],
+)
+def test_parallel_train_callback(in_tmp, algo, tiny):
+    # rl_zoo3's ParallelTrainCallback, named as a zoo user names it: the gradient steps run in a second thread on a
+    # reloaded copy of the model, which must be the model's own class (rl_zoo3 2.9 reloaded a DiffRepSAC as a SAC)
+    callback = "callback:'rl_zoo3.callbacks.ParallelTrainCallback'"  # 100 gradient steps per round
+    main(
+        ["train", "--algo", algo, "--env", "Pendulum-v1", "-f", "logs", "--seed", "0", "-n", "300", "-params", *tiny, callback]
+    )
+    model_class = {ALGO_NAME: DiffRepSAC, "diffrep_crossq": DiffRepCrossQ}[algo]
+    model = model_class.load(in_tmp / "logs" / algo / "Pendulum-v1_1" / "Pendulum-v1.zip")  # saved from the trained copy
+    assert type(model) is model_class and model._n_updates >= 100 and model._n_updates % 100 == 0

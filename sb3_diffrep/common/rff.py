@@ -49,13 +49,15 @@ class RandomFourierFeatures(nn.Module):
 
 class RFFHead(nn.Module):
     """
-    ``[LayerNorm] → RFF → (Linear → [LayerNorm] → ELU) × len(net_arch) → Linear(1)``.
+    ``[LayerNorm] → RFF → (Linear → [LayerNorm] → ELU) × len(net_arch) → Linear(1)``; with no hidden layer
+    (``net_arch=[]``) the head is linear on the random Fourier features themselves, ``Q = wᵀ RFF(ψ) + c`` (the
+    paper's linear Q without the layer that absorbs the normalisation).
 
     Used for the Q heads of the critic (one per ``n_critics``) and for the optional reward head.
 
     :param input_dim: Dimension of ψ
     :param n_frequencies: Number of RFF frequencies
-    :param net_arch: Widths of the hidden layers between the RFF layer and the linear output (at least one)
+    :param net_arch: Widths of the hidden layers between the RFF layer and the linear output (may be empty)
     :param kind: ``"sin"`` or ``"sincos"``
     :param layer_norm: Whether to normalise ψ before the RFF layer and each hidden pre-activation
     :param activation_fn: Activation of the hidden layers (ELU in both reference codes)
@@ -71,19 +73,17 @@ class RFFHead(nn.Module):
         activation_fn: type[nn.Module] = nn.ELU,
     ) -> None:
         super().__init__()
-        if len(net_arch) == 0:
-            raise ValueError("critic_net_arch must have at least one hidden layer (φ = ELU(W · RFF(ψ)))")
         self.input_norm: nn.Module = nn.LayerNorm(input_dim) if layer_norm else nn.Identity()
         self.rff = RandomFourierFeatures(input_dim, n_frequencies, kind)
         layers = create_mlp(
             self.rff.output_dim, -1, net_arch, activation_fn, post_linear_modules=[nn.LayerNorm] if layer_norm else None
         )
         # The last hidden layer is kept apart from its activation so that the (pre-activation) features can be
-        # regularised; see ``features``.
+        # regularised; see ``features``. Without hidden layers φ is the RFF output.
         self.hidden = nn.Sequential(*layers[:-1])
-        self.activation = activation_fn()
-        self.output = nn.Linear(net_arch[-1], 1)
-        self.features_dim = net_arch[-1]
+        self.activation: nn.Module = activation_fn() if net_arch else nn.Identity()
+        self.features_dim = net_arch[-1] if net_arch else self.rff.output_dim
+        self.output = nn.Linear(self.features_dim, 1)
 
     def features(self, psi: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -108,7 +108,8 @@ class PreNormRFFHead(nn.Module):
 
     :param input_dim: Dimension of ψ
     :param n_frequencies: Number of RFF frequencies
-    :param net_arch: Widths of the hidden layers between the RFF layer and the output (at least one)
+    :param net_arch: Widths of the hidden layers between the RFF layer and the output (may be empty: ``norm →
+        Linear(1)`` on the RFF features)
     :param norm_layer: Builds the normalisation layer of a width (e.g. ``partial(BatchRenorm1d, momentum=0.01)``)
     :param kind: ``"sin"`` or ``"sincos"``
     :param activation_fn: Activation of the hidden layers (ReLU, as CrossQ)
@@ -124,14 +125,12 @@ class PreNormRFFHead(nn.Module):
         activation_fn: type[nn.Module] = nn.ReLU,
     ) -> None:
         super().__init__()
-        if len(net_arch) == 0:
-            raise ValueError("critic_net_arch must have at least one hidden layer (φ = act(W · norm(RFF(ψ))))")
         self.rff = RandomFourierFeatures(input_dim, n_frequencies, kind)
         # create_mlp calls each pre-linear module with the width it normalises (norm_layer is such a callable).
         layers = create_mlp(self.rff.output_dim, 1, net_arch, activation_fn, pre_linear_modules=[norm_layer])  # type: ignore[list-item]
         self.hidden = nn.Sequential(*layers[: 3 * len(net_arch)])  # (norm → Linear → act) per hidden layer
         self.output = nn.Sequential(*layers[3 * len(net_arch) :])  # norm → Linear(1)
-        self.features_dim = net_arch[-1]
+        self.features_dim = net_arch[-1] if net_arch else self.rff.output_dim
 
     def features(self, psi: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -140,6 +139,9 @@ class PreNormRFFHead(nn.Module):
             in φ in evaluation mode, where the normalisation layers use their running statistics) and its
             pre-activation ``x``, both of shape ``(B, features_dim)``
         """
+        if len(self.hidden) == 0:  # no hidden layer: φ is the RFF output
+            features = self.rff(psi)
+            return features, features
         pre_activation = self.hidden[:-1](self.rff(psi))
         return self.hidden[-1](pre_activation), pre_activation
 

@@ -234,12 +234,10 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
             net_arch = copy.deepcopy(DEFAULT_NET_ARCH)
         _, critic_arch = get_actor_critic_arch(net_arch)
         self.critic_net_arch = check_arch(
-            "policy_kwargs['critic_net_arch']", critic_arch if critic_net_arch is None else critic_net_arch, False
+            "policy_kwargs['critic_net_arch']", critic_arch if critic_net_arch is None else critic_net_arch
         )
         check_positive_int("policy_kwargs['n_critics']", n_critics)
-        reward_net_arch = check_arch(
-            "policy_kwargs['reward_net_arch']", [256] if reward_net_arch is None else reward_net_arch, False
-        )
+        reward_net_arch = check_arch("policy_kwargs['reward_net_arch']", [256] if reward_net_arch is None else reward_net_arch)
         self._set_representation_options(
             psi_dim=psi_dim,
             psi_net_arch=psi_net_arch,

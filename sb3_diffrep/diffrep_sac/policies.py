@@ -57,7 +57,7 @@ def _critic_arch(critic_net_arch: list[int] | None, net_arch: list[int] | dict[s
         critic_net_arch = list(net_arch["qf"])
     elif critic_net_arch is None and isinstance(net_arch, list | tuple):
         critic_net_arch = list(net_arch)
-    return check_arch("policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch, False)
+    return check_arch("policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch)
 
 
 def _check_psi_routing(psi_target_mode: Any, critic_trains_psi: Any) -> tuple[str, bool]:
@@ -188,7 +188,7 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
     :param psi_dim: Dimension ``d`` of ψ(s, a) (``None``: 256)
     :param psi_net_arch: Hidden widths of ψ
     :param score_net_arch: Hidden widths of ζ (bilinear head) or ν (energy head)
-    :param critic_net_arch: Hidden widths of each Q head after the RFF layer (at least one: φ = ELU(W · RFF(ψ)));
+    :param critic_net_arch: Hidden widths of each Q head after the RFF layer (φ = ELU(W · RFF(ψ)); none: Q linear on RFF(ψ));
         ``None``: from ``net_arch`` as in SAC, else ``[256]``
     :param rff_dim: Number of RFF frequencies of each Q head (and of the reward head); ``None``: ``psi_dim``
     :param rff_kind: ``"sin"`` (2024 code) or ``"sincos"`` (2025 code)
