@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.buffers import NStepReplayBuffer
 from gymnasium import spaces
 from sb3_contrib.common.torch_layers import BatchRenorm1d
 
@@ -228,6 +229,10 @@ class _SpaceEnv(gym.Env):
         return self.observation_space.sample(), 0.0, False, False, {}
 
 
+class _OtherNStepBuffer(NStepReplayBuffer):
+    """A user's n-step buffer: its samples carry no one-step transitions for the score model."""
+
+
 @pytest.mark.parametrize(
     "kwargs, error, match",
     [
@@ -247,7 +252,7 @@ class _SpaceEnv(gym.Env):
         (dict(policy_kwargs=dict(psi_batch_norm=1)), ValueError, "psi_batch_norm"),
         (dict(policy_kwargs=dict(share_features_extractor=True)), ValueError, "share_features_extractor"),
         (dict(policy_kwargs=dict(critic_net_arch=[0])), ValueError, "critic_net_arch"),
-        (dict(n_steps=3), ValueError, "n_steps"),
+        (dict(n_steps=3, replay_buffer_class=_OtherNStepBuffer), ValueError, "cannot read one-step transitions"),
         (dict(no_such_argument=1), TypeError, "no_such_argument"),
     ],
 )

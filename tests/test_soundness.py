@@ -11,6 +11,7 @@ import torch as th
 import yaml
 from gymnasium import spaces
 from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -20,6 +21,7 @@ from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
 from sb3_diffrep.benchmark import zoo_entry
 from sb3_diffrep.diffrep_sac import DiffRepSACPolicy
 from sb3_diffrep.common.algorithm import StepInputs
+from sb3_diffrep.common.buffers import OneStepNStepReplayBuffer
 from sb3_diffrep.common.torch_layers import TanhRescale
 from tests.helpers import tiny_kwargs
 
@@ -143,12 +145,34 @@ def test_non_finite_raw_observation_under_vec_normalize():
     assert model.replay_buffer.pos == 2
 
 
-# --- 4. n-step returns are refused -----------------------------------------------------------------------------------
+# --- 4. n-step returns: the critic's target takes them, the score model one-step transitions of the same sample -----
 
 
-def test_n_step_buffer_refused():
-    with pytest.raises(ValueError, match=r"n_steps=3.*P\(s_\(t\+n\)\|s, a\)"):
-        DiffRepSAC("MlpPolicy", "Pendulum-v1", n_steps=3, **tiny_kwargs())
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepCrossQ])
+def test_n_step_returns_reach_the_critic_and_one_step_transitions_the_score_model(algorithm):
+    kwargs = dict(learning_starts=100, batch_size=32, n_steps=3, policy_kwargs=dict(net_arch=[32]))
+    model = algorithm("MlpPolicy", "Pendulum-v1", seed=0, **kwargs)
+    model.learn(150)  # sb3-contrib's test_crossq case with n_steps=3 (and the same for DiffRepSAC)
+    buffer = model.replay_buffer
+    assert isinstance(buffer, OneStepNStepReplayBuffer) and buffer.n_steps == 3
+    state = np.random.get_state()
+    batch = buffer.sample(32)
+    np.random.set_state(state)
+    reference = NStepReplayBuffer._get_samples(buffer, np.random.randint(0, buffer.size(), size=32))
+    for field in ("observations", "actions", "next_observations", "dones", "rewards", "discounts"):
+        assert th.equal(getattr(batch, field), getattr(reference, field)), field  # the critic's: SB3's n-step sample
+    np.random.set_state(state)
+    indices = np.random.randint(0, buffer.size(), size=32)
+    assert th.equal(batch.one_step_next_observations, buffer.to_torch(buffer.next_observations[indices, 0]))
+    assert th.equal(batch.one_step_rewards, buffer.to_torch(buffer.rewards[indices, 0].reshape(-1, 1)))
+    assert not th.equal(batch.next_observations, batch.one_step_next_observations)  # Pendulum: no episode end here
+    diffused = []
+    target = model.representation_learner.diffusion_target
+    model.representation_learner.diffusion_target = lambda next_observations: diffused.append(next_observations) or target(
+        next_observations
+    )
+    model.representation_learner.losses(batch)
+    assert len(diffused) == 1 and diffused[0] is batch.one_step_next_observations
 
 
 # --- 7, 8. one optimizer per parameter, the representation's learning rate ------------------------------------------

@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.buffers import NStepReplayBuffer
 from gymnasium import spaces
 
 from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -25,6 +26,10 @@ class _DictObsEnv(gym.Env):
 
 class _DiscreteObsEnv(_DictObsEnv):
     observation_space = spaces.Discrete(4)
+
+
+class _OtherNStepBuffer(NStepReplayBuffer):
+    """A user's n-step buffer: its samples carry no one-step transitions for the score model."""
 
 
 @pytest.mark.parametrize(
@@ -70,7 +75,7 @@ class _DiscreteObsEnv(_DictObsEnv):
         (dict(policy_kwargs=dict(psi_target_mode="target")), "psi_target_mode"),
         (dict(critic_loss_coef=0.0), "critic_loss_coef"),
         (dict(temperature_loss="alpha2"), "temperature_loss"),
-        (dict(n_steps=3), "n_steps=3.*n-step"),
+        (dict(n_steps=3, replay_buffer_class=_OtherNStepBuffer), "cannot read one-step transitions"),
         (dict(use_sde=True, policy_kwargs=dict(actor_log_std_bounds=(-5, 2))), "actor_log_std_bounds"),
         (dict(check_finite=1), "check_finite"),
         (dict(encoder_tau=2.0), "encoder_tau"),

@@ -42,6 +42,7 @@ from stable_baselines3.common.vec_env import VecFrameStack, unwrap_vec_wrapper
 from torch.nn import functional as F
 
 from sb3_diffrep.common import model_sampling
+from sb3_diffrep.common.buffers import OneStepNStepReplayBuffer
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin
 from sb3_diffrep.common.representation_learner import RepresentationLearner
@@ -190,12 +191,17 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         self.__dict__.pop("representation_lr_schedule", None)
         self._detect_frame_stack()
         super()._setup_model()
-        if isinstance(self.replay_buffer, NStepReplayBuffer):
+        if type(self.replay_buffer) is NStepReplayBuffer:
+            # n_steps > 1: the critic's target takes SB3's n-step returns, the score model the one-step transitions of
+            # the same samples (the buffer stores nothing more; see sb3_diffrep.common.buffers).
+            self.replay_buffer.__class__ = OneStepNStepReplayBuffer
+        elif isinstance(self.replay_buffer, NStepReplayBuffer) and not isinstance(
+            self.replay_buffer, OneStepNStepReplayBuffer
+        ):
             raise ValueError(
-                f"{type(self).__name__} does not support n-step returns (n_steps={self.n_steps}, "
-                f"{type(self.replay_buffer).__name__}): SB3's n-step buffer returns s_(t+n) as the next observation and "
-                f"the n-step return as the reward, so the score model would learn P(s_(t+n)|s, a) and the reward head "
-                f"n-step returns. Use n_steps=1"
+                f"{type(self).__name__} cannot read one-step transitions from {type(self.replay_buffer).__name__}: the "
+                f"score model learns P(s_(t+1)|s, a), and an n-step buffer returns s_(t+n). Pass n_steps={self.n_steps} "
+                f"without a replay_buffer_class (the n-step returns then reach the critic only)"
             )
         self.representation_learner = RepresentationLearner(
             self.representation,

@@ -14,6 +14,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from torch.nn import functional as F
 
+from sb3_diffrep.common.buffers import one_step_transition
 from sb3_diffrep.common.diffusion_targets import DiffusionTarget
 from sb3_diffrep.common.losses import denoising_score_matching_loss
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
@@ -89,8 +90,9 @@ class RepresentationLearner:
         :param replay_data: A minibatch
         :return: ``{"loss": total, "score_loss": ..., "reward_loss": ... (with a reward head), "psi_norm": ...}``
         """
+        next_observations, rewards = one_step_transition(replay_data)  # s′ and r of one step, also with n-step returns
         psi = self.representation.psi(replay_data.observations, replay_data.actions)
-        next_state = self.diffusion_target(replay_data.next_observations)
+        next_state = self.diffusion_target(next_observations)
         levels = self.schedule.sample_levels(next_state.shape[0])
         noisy_next_state, noise, alpha_bar = self.schedule.perturb(next_state, levels)
         prediction = self.representation.score_head(psi, noisy_next_state, levels, alpha_bar)
@@ -99,7 +101,7 @@ class RepresentationLearner:
         if self.representation.reward_head is not None:
             # r ≈ R(ψ(s,a)), an RFF head of its own on the shared ψ: pushes the reward into what ψ encodes, so that the
             # critic's features can express it (the linear-MDP assumption r = θ_rᵀφ, with φ learned, not shared).
-            reward_loss = F.mse_loss(self.representation.reward_head(psi), replay_data.rewards)
+            reward_loss = F.mse_loss(self.representation.reward_head(psi), rewards)
             losses["reward_loss"] = reward_loss
             losses["loss"] = score_loss + self.reward_coef * reward_loss
         return losses

@@ -110,7 +110,8 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
     :param replay_buffer_class: Replay buffer class to use (None: selected automatically)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
     :param optimize_memory_usage: Enable a memory-efficient variant of the replay buffer
-    :param n_steps: Must be 1 (see ``DiffRepSAC``)
+    :param n_steps: n-step returns for the critic's target when > 1; the score model learns from one-step
+        transitions of the same samples (see ``DiffRepSAC``)
     :param ent_coef: Entropy regularization coefficient (``"auto"``, ``"auto_<init>"`` or a float)
     :param target_entropy: Target entropy when learning ``ent_coef`` (``"auto"``: ``-dim(A)``)
     :param policy_delay: Update the actor and the temperature every ``policy_delay`` gradient steps, counted over the

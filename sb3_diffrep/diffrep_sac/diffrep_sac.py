@@ -71,8 +71,9 @@ class DiffRepSAC(DiffRepAlgorithm, SAC):
     :param replay_buffer_class: Replay buffer class to use (None: selected automatically)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
     :param optimize_memory_usage: Enable a memory-efficient variant of the replay buffer
-    :param n_steps: Must be 1: SB3's n-step buffer replaces s′ by s_{t+n} and r by the n-step return, so the
-        score model would learn P(s_{t+n}|s, a) and the reward head n-step returns
+    :param n_steps: n-step returns for the critic's target when > 1 (SB3's ``NStepReplayBuffer``); the score model
+        and the reward head still learn from the one-step transitions ``(s_t, a_t, r_t, s_{t+1})`` of the same
+        samples (:mod:`sb3_diffrep.common.buffers`). Not with ``Dict`` observations (as SB3)
     :param ent_coef: Entropy regularization coefficient (``"auto"``, ``"auto_<init>"`` or a float)
     :param target_update_interval: Update the target networks every ``target_update_interval`` gradient steps,
         counted over the whole run (SB3's SAC counts within one ``train()`` call)
