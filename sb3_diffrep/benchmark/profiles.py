@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import inspect
 from pathlib import Path
 from collections.abc import Callable
 from typing import Any
@@ -12,7 +11,6 @@ from typing import Any
 import rl_zoo3
 import yaml
 from sb3_contrib import RecurrentPPO
-from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
@@ -96,8 +94,29 @@ class Profile:
         return self.envs.get(env_id)
 
 
-def _sac_arguments() -> set[str]:
-    return set(inspect.signature(SAC.__init__).parameters) - {"self", "policy", "env", "policy_kwargs"}
+#: The SAC-loop arguments a DiffRepSAC YAML entry may set that SAC takes too (SB3 2.9's SAC less policy, env,
+#: policy_kwargs and the logging/device arguments).
+SAC_LOOP_ARGUMENTS = (
+    "learning_rate",
+    "buffer_size",
+    "learning_starts",
+    "batch_size",
+    "tau",
+    "gamma",
+    "train_freq",
+    "gradient_steps",
+    "action_noise",
+    "replay_buffer_class",
+    "replay_buffer_kwargs",
+    "optimize_memory_usage",
+    "n_steps",
+    "ent_coef",
+    "target_update_interval",
+    "target_entropy",
+    "use_sde",
+    "sde_sample_freq",
+    "use_sde_at_warmup",
+)
 
 
 #: The SAC loop of the NeurIPS 2024 reference code (haotiansun14/rl-rep): warm-up 25K, initial temperature 0.1,
@@ -120,7 +139,7 @@ def sac_loop_entry(env_id: str) -> dict[str, Any]:
     :return: The raw entry
     """
     shipped = zoo_entry("diffrep_sac", env_id)
-    sac_settings = {key: value for key, value in shipped.items() if key in _sac_arguments()}
+    sac_settings = {key: value for key, value in shipped.items() if key in SAC_LOOP_ARGUMENTS}
     return {**zoo_entry("sac", env_id), **sac_settings, **REFERENCE_LOOP_2024}
 
 
