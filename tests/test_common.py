@@ -143,8 +143,10 @@ def test_rff_head():
     assert phi.shape == pre.shape == (3, 5)
     th.testing.assert_close(phi, th.nn.functional.elu(pre))
     assert head(th.randn(3, 4)).shape == (3, 1)
-    with pytest.raises(ValueError, match="critic_net_arch"):
-        RFFHead(4, 6, [])
+    linear = RFFHead(4, 6, [])  # no hidden layer: φ is RFF(ψ), and Q is linear on it (net_arch=[], #27)
+    psi = th.randn(3, 4)
+    phi, pre = linear.features(psi)
+    assert linear.features_dim == 6 and th.equal(phi, linear.rff(psi)) and th.equal(phi, pre)
     with pytest.raises(ValueError, match="rff_kind"):
         RandomFourierFeatures(4, 6, "cos")
 
