@@ -59,7 +59,8 @@ def model_class(path: Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
         if issubclass(policy_class, cls.policy_aliases["MlpPolicy"]):
             return cls
     raise ValueError(
-        f"--model {path} is not a saved DiffRepSAC or DiffRepCrossQ (its policy class is {policy_class.__name__}); "
+        f"--model {path} is not a saved DiffRepSAC, DiffRepCrossQ or DiffRepTD3 (its policy class is "
+        f"{policy_class.__name__}); "
         "pass --algo to choose the loader"
     )
 
@@ -67,7 +68,7 @@ def model_class(path: Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
 def build_parser() -> argparse.ArgumentParser:
     """:return: The command's argument parser"""
     parser = argparse.ArgumentParser(prog="python -m sb3_diffrep.diagnose", description=__doc__.strip().splitlines()[0])
-    parser.add_argument("--model", type=Path, help="Saved DiffRepSAC or DiffRepCrossQ (.zip)")
+    parser.add_argument("--model", type=Path, help="Saved DiffRepSAC, DiffRepCrossQ or DiffRepTD3 (.zip)")
     parser.add_argument(
         "--algo",
         choices=("auto", *DIFFREP_ALGORITHMS),

@@ -1,9 +1,9 @@
 """
-rl-baselines3-zoo entry point that knows ``diffrep_sac`` and ``diffrep_crossq``.
+rl-baselines3-zoo entry point that knows ``diffrep_sac``, ``diffrep_crossq`` and ``diffrep_td3``.
 
 rl_zoo3 2.9 has no plugin mechanism: ``--algo`` choices are read from ``rl_zoo3.ALGOS`` when the parser is built,
-and the default hyperparameter file is looked up inside the rl_zoo3 package. This module registers DiffRepSAC and
-DiffRepCrossQ in the zoo's tables (the mechanism the zoo documents for SBX), points ``train`` at our shipped
+and the default hyperparameter file is looked up inside the rl_zoo3 package. This module registers DiffRepSAC,
+DiffRepCrossQ and DiffRepTD3 in the zoo's tables (the mechanism the zoo documents for SBX), points ``train`` at our shipped
 ``zoo_hyperparams/<algo>.yml`` when no ``-conf/--conf-file`` is given, then hands over to the zoo
 unchanged. Every zoo flag passes through, and the stock algorithms (sac, tqc, crossq, ...) work the same way.
 Hyperparameter optimisation (``-optimize``) has a sampler for ``diffrep_sac`` only (rl_zoo3 has none for CrossQ).
@@ -12,6 +12,7 @@ Usage::
 
     python -m sb3_diffrep.zoo train --algo diffrep_sac --env Pendulum-v1 -f logs
     python -m sb3_diffrep.zoo train --algo diffrep_crossq --env Pendulum-v1 -f logs
+    python -m sb3_diffrep.zoo train --algo diffrep_td3 --env Pendulum-v1 -f logs
     python -m sb3_diffrep.zoo enjoy --algo diffrep_sac --env Pendulum-v1 -f logs --no-render
     diffrep-zoo record_video --algo diffrep_sac --env Pendulum-v1 -f logs -n 200
 """
@@ -168,8 +169,8 @@ class DiffRepExperimentManager(ExperimentManager):
 
 def register() -> None:
     """
-    Register DiffRepSAC and DiffRepCrossQ in rl_zoo3's algorithm table, DiffRepSAC's sampler and converter, and the
-    robotics envs (idempotent).
+    Register the Diff-SR algorithms (DiffRepSAC, DiffRepCrossQ, DiffRepTD3) in rl_zoo3's algorithm table,
+    DiffRepSAC's sampler and converter, and the robotics envs (idempotent).
     """
     register_robotics_envs()
     rl_zoo3.ALGOS.update(ALGORITHMS)
@@ -190,8 +191,8 @@ def _algo_of(args: Sequence[str]) -> str | None:
 def with_default_config(args: Sequence[str]) -> list[str]:
     """
     :param args: ``train`` arguments
-    :return: The arguments, plus ``--conf-file <shipped yml>`` when ``--algo diffrep_sac`` (or ``diffrep_crossq``)
-        comes without a config
+    :return: The arguments, plus ``--conf-file <shipped yml>`` when ``--algo`` is a Diff-SR algorithm
+        (``diffrep_sac``, ``diffrep_crossq``, ``diffrep_td3``) and comes without a config
     """
     args = list(args)
     has_config = any(arg in ("-conf", "--conf-file") or arg.startswith("--conf-file=") for arg in args)

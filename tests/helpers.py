@@ -39,14 +39,12 @@ def assert_her_round_trip(model: Any, make_env: Any, tmp_path: Any, steps: int =
     """
     import numpy as np
 
-    from sb3_diffrep import DiffRepSAC
-
     obs, _ = make_env().reset(seed=1)
     batch = {key: value[None] for key, value in obs.items()}
     expected, _ = model.predict(batch, deterministic=True)
     model.save(tmp_path / "her.zip")
     model.save_replay_buffer(tmp_path / "her_buffer.pkl")
-    loaded = DiffRepSAC.load(tmp_path / "her.zip", env=make_env())
+    loaded = type(model).load(tmp_path / "her.zip", env=make_env())
     np.testing.assert_array_equal(loaded.predict(batch, deterministic=True)[0], expected)
     loaded.load_replay_buffer(tmp_path / "her_buffer.pkl")
     assert loaded.replay_buffer.size() == model.replay_buffer.size()

@@ -202,7 +202,7 @@ def test_command_reads_a_diffrep_crossq_model(tmp_path):
         assert th.equal(value, statistics[name]), name
     # A file of another algorithm: refused by name unless --algo says how to load it.
     SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, buffer_size=100).save(tmp_path / "sac.zip")
-    with pytest.raises(ValueError, match="not a saved DiffRepSAC or DiffRepCrossQ"):
+    with pytest.raises(ValueError, match="not a saved DiffRepSAC, DiffRepCrossQ or DiffRepTD3"):
         model_class(tmp_path / "sac.zip")
     with pytest.raises(ValueError, match="no such file"):
         model_class(tmp_path / "missing.zip")

@@ -10,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
+from sb3_diffrep import DiffRepCrossQ, DiffRepSAC, DiffRepTD3
 from sb3_diffrep.diffrep_sac import VARIANTS
 from tests.helpers import tiny_kwargs
 
@@ -183,7 +183,7 @@ def test_library_defaults():
     assert model.representation.reward_head is not None and model.check_finite
 
 
-@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepCrossQ])
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepCrossQ, DiffRepTD3])
 def test_no_hidden_layers_is_a_linear_q_on_the_random_fourier_features(algorithm):
     # SB3's test_custom_offpolicy passes net_arch=[] (SAC accepts it): the actor has no hidden layer, and each Q head is
     # linear on RFF(ψ) (DiffRepCrossQ: batch-renormalised, then linear), the paper's linear Q

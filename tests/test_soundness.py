@@ -17,7 +17,7 @@ from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from torch import nn
 
-from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
+from sb3_diffrep import DiffRepCrossQ, DiffRepSAC, DiffRepTD3
 from sb3_diffrep.benchmark import zoo_entry
 from sb3_diffrep.diffrep_sac import DiffRepSACPolicy
 from sb3_diffrep.common.algorithm import StepInputs
@@ -148,7 +148,7 @@ def test_non_finite_raw_observation_under_vec_normalize():
 # --- 4. n-step returns: the critic's target takes them, the score model one-step transitions of the same sample -----
 
 
-@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepCrossQ])
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepCrossQ, DiffRepTD3])
 def test_n_step_returns_reach_the_critic_and_one_step_transitions_the_score_model(algorithm):
     kwargs = dict(learning_starts=100, batch_size=32, n_steps=3, policy_kwargs=dict(net_arch=[32]))
     model = algorithm("MlpPolicy", "Pendulum-v1", seed=0, **kwargs)
@@ -367,3 +367,35 @@ def test_policy_only_save_with_a_representation_lr_schedule(tmp_path):
     assert loaded.representation_lr == pytest.approx(1e-3)
     obs = th.as_tensor(np.zeros((1, 3), np.float32))
     assert th.equal(loaded.actor(obs, deterministic=True), model.actor(obs, deterministic=True))
+
+
+# --- 5. the representation objective's settings are read at every update, as in 0.2 -----------------------------------
+
+
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepCrossQ, DiffRepTD3])
+def test_loss_settings_set_on_a_live_model_take_effect(algorithm):
+    # 0.2 read noise_scale, score_target and reward_coef from the model at every update; the learner must too
+    model = algorithm("MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs(reward_coef=0.1, learning_starts=50))
+    model.learn(60)
+    batch = model.replay_buffer.sample(16)
+
+    def losses() -> dict[str, th.Tensor]:
+        th.manual_seed(0)  # the same noise levels and noise at every call
+        with th.no_grad():
+            return model.representation_learner.losses(batch)
+
+    before = losses()
+    assert th.allclose(before["loss"], before["score_loss"] + 0.1 * before["reward_loss"])
+    model.reward_coef = 0.5
+    reweighted = losses()
+    assert th.equal(reweighted["score_loss"], before["score_loss"])
+    assert th.allclose(reweighted["loss"], reweighted["score_loss"] + 0.5 * reweighted["reward_loss"])
+    model.score_target = "epsilon"
+    assert not th.allclose(losses()["score_loss"], before["score_loss"])
+    model.noise_scale = 1.0
+    noisier = losses()
+    assert model.diffusion_schedule.noise_scale == 1.0  # the perturbation (and model sampling) use the new σ too
+    assert not th.allclose(noisier["score_loss"], reweighted["score_loss"])
+    model.noise_scale = -1.0
+    with pytest.raises(ValueError, match=r"noise_scale must be a finite float > 0, got -1\.0"):
+        model.learn(10, reset_num_timesteps=False)

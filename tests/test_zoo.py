@@ -10,7 +10,7 @@ import optuna
 import pytest
 import yaml
 
-from sb3_diffrep import DiffRepCrossQ, DiffRepSAC
+from sb3_diffrep import DiffRepCrossQ, DiffRepSAC, DiffRepTD3
 from sb3_diffrep.zoo import (
     ALGO_NAME,
     convert_diffrep_sac_params,
@@ -240,6 +240,7 @@ def test_eval_env_takes_the_entry_env_kwargs(tmp_path, eval_env_kwargs, eval_dim
     [
         (ALGO_NAME, TINY_PARAMS[1:]),
         ("diffrep_crossq", ["learning_starts:50", "batch_size:32", "policy_kwargs:dict(net_arch=[16],psi_dim=8,rff_dim=8)"]),
+        ("diffrep_td3", ["learning_starts:50", "batch_size:32", "policy_kwargs:dict(net_arch=[16],psi_dim=8,rff_dim=8)"]),
     ],
 )
 def test_parallel_train_callback(in_tmp, algo, tiny):
@@ -249,6 +250,6 @@ def test_parallel_train_callback(in_tmp, algo, tiny):
     main(
         ["train", "--algo", algo, "--env", "Pendulum-v1", "-f", "logs", "--seed", "0", "-n", "300", "-params", *tiny, callback]
     )
-    model_class = {ALGO_NAME: DiffRepSAC, "diffrep_crossq": DiffRepCrossQ}[algo]
+    model_class = {ALGO_NAME: DiffRepSAC, "diffrep_crossq": DiffRepCrossQ, "diffrep_td3": DiffRepTD3}[algo]
     model = model_class.load(in_tmp / "logs" / algo / "Pendulum-v1_1" / "Pendulum-v1.zip")  # saved from the trained copy
     assert type(model) is model_class and model._n_updates >= 100 and model._n_updates % 100 == 0

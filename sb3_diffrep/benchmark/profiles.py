@@ -195,6 +195,8 @@ STANDARD_LABELS: dict[str, Label] = {
         description="sb3-contrib CrossQ, rl_zoo3's entry without its net_arch: CrossQ's default critic (1024 wide)",
     ),
     "crossq_zoo": Label("crossq", description="sb3-contrib CrossQ, rl_zoo3's entry (2048-wide critic)"),
+    "td3": Label("td3", description="SB3 TD3, rl_zoo3's entry (-v4)"),
+    "diffrep_td3": Label("diffrep_td3", description="DiffRepTD3, the shipped entry (zoo_hyperparams/diffrep_td3.yml)"),
     "diffrep_crossq": Label(
         "diffrep_crossq",
         drop_policy_kwargs=("net_arch",),
@@ -221,7 +223,14 @@ STANDARD_LABELS: dict[str, Label] = {
 }
 
 #: The labels that run 20K steps (CrossQ's cost on a CPU) in the standard profile.
-_STANDARD_20K = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
+_STANDARD_20K = (
+    "crossq",
+    "diffrep_crossq",
+    "diffrep_crossq_pretrain5k",
+    "diffrep_crossq_pretrain5k_rff32_int3",
+    "td3",
+    "diffrep_td3",
+)
 
 #: The tasks of the POMDP profile: positions only (``MaskVelocityWrapper``), the shipped entries' 3-frame history.
 POMDP_ENVS = ("HalfCheetah-MaskedVel-v5", "Hopper-MaskedVel-v5", "Walker2d-MaskedVel-v5", "Ant-MaskedVel-v5")

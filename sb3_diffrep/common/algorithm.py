@@ -208,9 +208,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
             cast(RepresentationPolicyMixin, self.policy).diffusion_target,
             noise_schedule=self.noise_schedule,
             n_noise_levels=self.n_noise_levels,
-            noise_scale=self.noise_scale,
-            score_target=self.score_target,
-            reward_coef=self.reward_coef,
+            settings=self,  # noise_scale, score_target and reward_coef, read at every update
             representation_lr=self.representation_lr,
             check=self._check_loss,
             device=self.device,

@@ -1,14 +1,16 @@
 """
-The policy-side pieces every Diff-SR algorithm shares (``DiffRepSAC``, ``DiffRepCrossQ``): the representation ψ(s, a)
-(:class:`PsiNetwork`), the modules trained by the representation objective (:class:`DiffRepRepresentation`), the base
-of critics that read a shared ψ (:class:`PsiCritic`) and the policy mixin that checks the representation options and
-builds ψ, the score head and the reward head (:class:`RepresentationPolicyMixin`).
+The policy-side pieces every Diff-SR algorithm shares (``DiffRepSAC``, ``DiffRepCrossQ``, ``DiffRepTD3``): the
+representation ψ(s, a) (:class:`PsiNetwork`), the modules trained by the representation objective
+(:class:`DiffRepRepresentation`), the base of critics that read a shared ψ (:class:`PsiCritic`), the policy mixin that
+checks the representation options and builds ψ, the score head and the reward head (:class:`RepresentationPolicyMixin`),
+and for the algorithms whose critic has a target (SAC, TD3) the RFF critic (:class:`DiffRepCritic`) with its targets
+and the optional Polyak copy ψ̄ (:class:`TargetCriticPolicyMixin`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypedDict
 
 import torch as th
 from gymnasium import spaces
@@ -19,12 +21,79 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule
 from torch import nn
 
-from sb3_diffrep.common.diffusion_targets import DiffusionTarget, make_diffusion_target
+from sb3_diffrep.common.diffusion_targets import DictStateTarget, DiffusionTarget, LatentTarget, make_diffusion_target
 from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.common.score_heads import ScoreHead, make_score_head
-from sb3_diffrep.common.validation import check_arch, check_positive_int
+from sb3_diffrep.common.settings import PSI_TARGET_MODES
+from sb3_diffrep.common.validation import check_arch, check_bool, check_choice, check_positive_int
 
-__all__ = ["DiffRepRepresentation", "PsiCritic", "PsiNetwork", "RepresentationPolicyMixin"]
+__all__ = [
+    "DiffRepCritic",
+    "DiffRepRepresentation",
+    "PsiCritic",
+    "PsiNetwork",
+    "RepresentationOptions",
+    "RepresentationPolicyMixin",
+    "TargetCriticPolicyMixin",
+    "check_psi_routing",
+    "critic_arch",
+    "default_optimizer_kwargs",
+]
+
+
+class RepresentationOptions(TypedDict, total=False):
+    """
+    The representation options of a Diff-SR policy (``policy_kwargs``), declared once; see ``DiffRepSACPolicy`` for
+    their meaning. A policy that takes them as ``**representation_options`` passes them to
+    :meth:`RepresentationPolicyMixin._set_representation_options`, which gives the defaults.
+    """
+
+    psi_dim: int | None
+    psi_net_arch: list[int] | None
+    score_net_arch: list[int] | None
+    rff_dim: int | None
+    rff_kind: str
+    layer_norm: bool
+    representation_activation_fn: type[nn.Module]
+    score_model: str
+    noise_embedding: str
+    noise_embedding_dim: int
+    reward_head: bool
+    stacked_frames: int
+    representation_lr: float | Schedule
+    psi_input_embedding: int | None
+
+
+def default_optimizer_kwargs(
+    optimizer_class: type[th.optim.Optimizer], optimizer_kwargs: dict[str, Any] | None
+) -> dict[str, Any] | None:
+    """:return: ``optimizer_kwargs``, or ``dict(fused=True)`` for Adam and AdamW when ``None`` (one kernel per step)"""
+    if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+        return dict(fused=True)  # one kernel per step, not a loop over the parameters (perf-notes)
+    return optimizer_kwargs
+
+
+def critic_arch(critic_net_arch: list[int] | None, net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
+    """
+    :return: The hidden widths of each Q head after the RFF layer: ``critic_net_arch`` if given, else SAC's and TD3's
+        reading of ``net_arch`` (a list: actor and critic; a dict: its ``qf`` entry), else ``[256]``
+    """
+    if critic_net_arch is None and isinstance(net_arch, dict) and "qf" in net_arch:
+        critic_net_arch = list(net_arch["qf"])
+    elif critic_net_arch is None and isinstance(net_arch, list | tuple):
+        critic_net_arch = list(net_arch)
+    return check_arch("policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch)
+
+
+def check_psi_routing(psi_target_mode: Any, critic_trains_psi: Any) -> tuple[str, bool]:
+    """:return: ``(psi_target_mode, critic_trains_psi)``, checked alone and together"""
+    mode = check_choice("psi_target_mode", psi_target_mode, PSI_TARGET_MODES)
+    if check_bool("critic_trains_psi", critic_trains_psi) and mode == "ema":
+        raise ValueError(
+            "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the Polyak "
+            "copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
+        )
+    return mode, bool(critic_trains_psi)
 
 
 class PsiNetwork(BaseModel):
@@ -164,6 +233,10 @@ class PsiCritic(BaseModel):
     def forward(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         return self.q_values(self.psi(obs, actions))
 
+    def q1_forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """:return: ``Q_1(s, a)``, the first head only (as SB3's ``ContinuousCritic.q1_forward``), shape ``(B, 1)``"""
+        return self.q_networks[0](self.head_input(self.psi(obs, actions)))
+
 
 class RepresentationPolicyMixin:
     """
@@ -183,23 +256,28 @@ class RepresentationPolicyMixin:
 
     def _set_representation_options(
         self,
-        psi_dim: int | None,
-        psi_net_arch: list[int] | None,
-        score_net_arch: list[int] | None,
-        rff_dim: int | None,
-        rff_kind: str,
-        layer_norm: bool,
-        representation_activation_fn: type[nn.Module],
-        score_model: str,
-        noise_embedding: str,
-        noise_embedding_dim: int,
-        reward_head: bool,
-        stacked_frames: int,
-        representation_lr: float | Schedule,
-        psi_input_embedding: int | None,
         reward_net_arch: list[int],
+        psi_dim: int | None = None,
+        psi_net_arch: list[int] | None = None,
+        score_net_arch: list[int] | None = None,
+        rff_dim: int | None = None,
+        rff_kind: str = "sin",
+        layer_norm: bool = False,
+        representation_activation_fn: type[nn.Module] = nn.ELU,
+        score_model: str = "energy",
+        noise_embedding: str = "alpha_bar",
+        noise_embedding_dim: int = 32,
+        reward_head: bool = False,
+        stacked_frames: int = 1,
+        representation_lr: float | Schedule = 3e-4,
+        psi_input_embedding: int | None = None,
     ) -> None:
-        """Check and set the representation options (see ``DiffRepSACPolicy`` for their meaning)."""
+        """
+        Check and set the representation options (:class:`RepresentationOptions`; see ``DiffRepSACPolicy`` for their
+        meaning and defaults).
+
+        :param reward_net_arch: Hidden widths of the reward head after its RFF layer
+        """
         self.psi_dim = psi_dim = check_positive_int("policy_kwargs['psi_dim']", 256 if psi_dim is None else psi_dim)
         self.psi_net_arch = check_arch("policy_kwargs['psi_net_arch']", [256] if psi_net_arch is None else psi_net_arch)
         self.score_net_arch = check_arch(
@@ -294,3 +372,145 @@ class RepresentationPolicyMixin:
                 self.psi_dim, self.rff_dim, self.reward_net_arch, kind=self.rff_kind, layer_norm=self.layer_norm
             )
         return DiffRepRepresentation(psi, score_head, reward_head).to(self.device)
+
+
+class DiffRepCritic(PsiCritic):
+    """
+    Critic with ``n_critics`` RFF heads on one shared ψ: ``Q_k(s,a) = w_kᵀ ELU(W_k · RFF_k(ψ(s,a))) + b_k``.
+    ψ is held by reference, not as a submodule (:class:`PsiCritic`).
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param psi: The ψ network the heads read (held by reference)
+    :param n_critics: Number of Q heads
+    :param rff_dim: Number of RFF frequencies per head
+    :param net_arch: Hidden widths after the RFF layer
+    :param rff_kind: ``"sin"`` or ``"sincos"``
+    :param layer_norm: Whether the heads use LayerNorm
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        psi: PsiNetwork,
+        n_critics: int,
+        rff_dim: int,
+        net_arch: list[int],
+        rff_kind: str = "sin",
+        layer_norm: bool = False,
+    ) -> None:
+        super().__init__(observation_space, action_space, psi)
+        self.q_networks.extend(
+            [RFFHead(psi.psi_dim, rff_dim, net_arch, kind=rff_kind, layer_norm=layer_norm) for _ in range(n_critics)]
+        )
+
+
+class TargetCriticPolicyMixin(RepresentationPolicyMixin):
+    """
+    The critic side of a Diff-SR policy whose critic has a target (``DiffRepSACPolicy``, ``DiffRepTD3Policy``):
+    :class:`DiffRepCritic` heads on ψ and their target, and the optional Polyak copy ψ̄ (``psi_target_mode``).
+    Put it before the SB3 policy in the bases; the policy's ``_build`` builds the actor and the representation, then
+    calls :meth:`_build_critics`.
+    """
+
+    optimizer_class: type[th.optim.Optimizer]
+    optimizer_kwargs: dict[str, Any]
+    actor: nn.Module
+    critic: DiffRepCritic
+    critic_target: DiffRepCritic
+    psi_target: PsiNetwork | None
+
+    def _set_critic_options(
+        self,
+        net_arch: list[int] | dict[str, list[int]] | None,
+        critic_net_arch: list[int] | None,
+        n_critics: int,
+        psi_target_mode: str,
+        critic_trains_psi: bool,
+        diffusion_target_keys: list[str] | None,
+    ) -> None:
+        """Check and set the critic options (see ``DiffRepSACPolicy`` for their meaning)."""
+        self.critic_net_arch = critic_arch(critic_net_arch, net_arch)
+        self.n_critics = check_positive_int("policy_kwargs['n_critics']", n_critics)
+        self.psi_target_mode, self.critic_trains_psi = check_psi_routing(psi_target_mode, critic_trains_psi)
+        self.diffusion_target_keys = None if diffusion_target_keys is None else list(diffusion_target_keys)
+
+    def _critic_constructor_parameters(self) -> dict[str, Any]:
+        """:return: The representation and critic options, as the policy constructor takes them"""
+        return dict(
+            **self._representation_constructor_parameters(),
+            critic_net_arch=self.critic_net_arch,
+            psi_target_mode=self.psi_target_mode,
+            critic_trains_psi=self.critic_trains_psi,
+            diffusion_target_keys=self.diffusion_target_keys,
+        )
+
+    def _build_critics(self, lr_schedule: Schedule) -> None:
+        """
+        The representation's optimizer, ψ̄ (unless ``psi_target_mode="online"``), the critic, its target and the
+        critic optimizer, once ``self.representation`` is built. The critic optimizer steps the Q heads only; with
+        ``critic_trains_psi`` the critic loss's gradient on ψ is applied by ψ's one optimizer,
+        ``representation.optimizer`` (see ``DiffRepAlgorithm._apply_critic_loss``).
+
+        :param lr_schedule: Learning rate schedule of the critic
+        """
+        self.representation.optimizer = self.make_representation_optimizer(
+            self.representation, self.optimizer_class, self.optimizer_kwargs
+        )
+        if self.psi_target_mode == "online":
+            self.psi_target = None
+            critic_psi = target_psi = self.representation.psi
+        else:
+            self.psi_target = self.make_psi()
+            self.psi_target.load_state_dict(self.representation.psi.state_dict())
+            self.psi_target.requires_grad_(False)
+            self.psi_target.set_training_mode(False)
+            target_psi = self.psi_target
+            critic_psi = self.psi_target if self.psi_target_mode == "ema" else self.representation.psi
+        self.critic = self.make_critic(psi=critic_psi)
+        self.critic_target = self.make_critic(psi=target_psi)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.set_training_mode(False)
+        self.critic.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            [{"params": list(self.critic.parameters())}], lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def make_critic(
+        self, features_extractor: BaseFeaturesExtractor | None = None, psi: PsiNetwork | None = None
+    ) -> DiffRepCritic:
+        """
+        :param features_extractor: Unused (ψ carries the features extractor); kept for SB3's signature
+        :param psi: The ψ network the heads read; defaults to the online ψ
+        :return: A critic with ``n_critics`` RFF heads
+        """
+        return DiffRepCritic(
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            psi=self.representation.psi if psi is None else psi,
+            n_critics=self.n_critics,
+            rff_dim=self.rff_dim,
+            net_arch=self.critic_net_arch,
+            rff_kind=self.rff_kind,
+            layer_norm=self.layer_norm,
+        ).to(self.device)
+
+    @property
+    def target_encoder(self) -> nn.Module | None:
+        """
+        The Polyak copy of ψ's image encoder that computes the latent diffusion target: the encoder (``CnnPolicy``), a
+        ``ModuleDict`` of the copies per image key (``Dict`` observations), ``None`` without images to diffuse.
+        """
+        if isinstance(self.diffusion_target, LatentTarget):
+            return self.diffusion_target.encoder
+        if isinstance(self.diffusion_target, DictStateTarget) and self.diffusion_target.image_keys:
+            return self.diffusion_target.encoders
+        return None
+
+    def set_training_mode(self, mode: bool) -> None:
+        # SB3 calls this up to three times per env step (collect_rollouts, predict, train); each call walks every
+        # module, so skip the walk when nothing would change.
+        if all(module.training == mode for module in (self, self.actor, self.critic, self.representation)):  # type: ignore[union-attr]
+            return
+        super().set_training_mode(mode)  # type: ignore[misc]
+        self.representation.train(mode)

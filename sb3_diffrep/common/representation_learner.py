@@ -8,6 +8,7 @@ their optimizer) and the diffusion target by reference; the algorithm decides wh
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import torch as th
 from stable_baselines3.common.type_aliases import ReplayBufferSamples, Schedule
@@ -19,8 +20,9 @@ from sb3_diffrep.common.diffusion_targets import DiffusionTarget
 from sb3_diffrep.common.losses import denoising_score_matching_loss
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.policies import DiffRepRepresentation
+from sb3_diffrep.common.validation import check_positive
 
-__all__ = ["RepresentationLearner"]
+__all__ = ["LossSettings", "RepresentationLearner"]
 
 #: ``sample(batch_size)``: a minibatch of the replay buffer (normalised as the algorithm's other updates see it).
 Sampler = Callable[[int], ReplayBufferSamples]
@@ -28,6 +30,18 @@ Sampler = Callable[[int], ReplayBufferSamples]
 LossCheck = Callable[[str, float, int], float]
 
 _LOGGED = ("score_loss", "reward_loss", "psi_norm")
+
+
+class LossSettings(Protocol):
+    """
+    The settings of the representation objective that are read at every update (the algorithm's attributes, so that
+    setting one on a live model, e.g. ``model.reward_coef = 0.0``, takes effect at the next update, as SB3's own
+    attributes do).
+    """
+
+    noise_scale: float
+    score_target: str
+    reward_coef: float
 
 
 class RepresentationLearner:
@@ -39,9 +53,10 @@ class RepresentationLearner:
     :param diffusion_target: What the score head diffuses (the policy's: the next state, its newest frame, a latent)
     :param noise_schedule: Name of the noise schedule (:mod:`sb3_diffrep.common.noise_schedules`)
     :param n_noise_levels: Number of noise levels
-    :param noise_scale: Scale σ of the perturbation noise
-    :param score_target: ``"score"`` or ``"epsilon"`` (:func:`~sb3_diffrep.common.losses.denoising_score_matching_loss`)
-    :param reward_coef: Weight of the reward-prediction loss (used when the representation has a reward head)
+    :param settings: Where ``noise_scale`` (σ of the perturbation noise), ``score_target`` (``"score"`` or
+        ``"epsilon"``, :func:`~sb3_diffrep.common.losses.denoising_score_matching_loss`) and ``reward_coef`` (weight of
+        the reward-prediction loss, used when the representation has a reward head) are read at every update: the
+        algorithm
     :param representation_lr: Learning rate of the representation optimizer (float or schedule of the remaining
         progress)
     :param check: Applied to every logged value before the optimizer steps (the algorithm's finite check)
@@ -54,16 +69,14 @@ class RepresentationLearner:
         diffusion_target: DiffusionTarget,
         noise_schedule: str,
         n_noise_levels: int,
-        noise_scale: float,
-        score_target: str,
-        reward_coef: float,
+        settings: LossSettings,
         representation_lr: float | Schedule,
         check: LossCheck,
         device: th.device,
     ) -> None:
         self.representation, self.diffusion_target = representation, diffusion_target
-        self.schedule = NoiseSchedule(noise_schedule, n_noise_levels, noise_scale, device=device)
-        self.noise_scale, self.score_target, self.reward_coef = noise_scale, score_target, reward_coef
+        self.settings = settings
+        self.schedule = NoiseSchedule(noise_schedule, n_noise_levels, settings.noise_scale, device=device)
         self.lr_schedule = FloatSchedule(representation_lr)
         self.check = check
         update_learning_rate(self.optimizer, self.lr_schedule(1.0))
@@ -90,20 +103,23 @@ class RepresentationLearner:
         :param replay_data: A minibatch
         :return: ``{"loss": total, "score_loss": ..., "reward_loss": ... (with a reward head), "psi_norm": ...}``
         """
+        # σ, the score target and the reward weight as set now (σ also for the perturbation and model sampling).
+        noise_scale = self.schedule.noise_scale = check_positive("noise_scale", self.settings.noise_scale)
+        score_target, reward_coef = self.settings.score_target, self.settings.reward_coef
         next_observations, rewards = one_step_transition(replay_data)  # s′ and r of one step, also with n-step returns
         psi = self.representation.psi(replay_data.observations, replay_data.actions)
         next_state = self.diffusion_target(next_observations)
         levels = self.schedule.sample_levels(next_state.shape[0])
         noisy_next_state, noise, alpha_bar = self.schedule.perturb(next_state, levels)
         prediction = self.representation.score_head(psi, noisy_next_state, levels, alpha_bar)
-        score_loss = denoising_score_matching_loss(prediction, noise, alpha_bar, self.noise_scale, self.score_target)
+        score_loss = denoising_score_matching_loss(prediction, noise, alpha_bar, noise_scale, score_target)
         losses = {"score_loss": score_loss, "loss": score_loss, "psi_norm": psi.detach().norm(dim=-1).mean()}
         if self.representation.reward_head is not None:
             # r ≈ R(ψ(s,a)), an RFF head of its own on the shared ψ: pushes the reward into what ψ encodes, so that the
             # critic's features can express it (the linear-MDP assumption r = θ_rᵀφ, with φ learned, not shared).
             reward_loss = F.mse_loss(self.representation.reward_head(psi), rewards)
             losses["reward_loss"] = reward_loss
-            losses["loss"] = score_loss + self.reward_coef * reward_loss
+            losses["loss"] = score_loss + reward_coef * reward_loss
         return losses
 
     def update(self, replay_data: ReplayBufferSamples, step: int) -> dict[str, float]:

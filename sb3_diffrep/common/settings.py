@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from stable_baselines3.common.type_aliases import Schedule
@@ -34,6 +34,31 @@ def _check_count(name: str, value: Any, minimum: int, meaning: str = "") -> int:
         hint = f" ({meaning})" if meaning else ""
         raise ValueError(f"{name} must be an int >= {minimum}{hint}, got {value!r}")
     return int(value)
+
+
+class DiffRepKwargs(TypedDict, total=False):
+    """
+    The Diff-SR settings as keyword arguments (``None``: not set), for an algorithm that takes them as
+    ``**diffrep_kwargs`` (``DiffRepTD3``); see :class:`DiffRepSettings` and ``DiffRepSAC`` for their meaning.
+    """
+
+    feature_updates: int | None
+    representation_interval: int | None
+    representation_lr: float | Schedule | None
+    representation_pretrain_steps: int | None
+    noise_schedule: str | None
+    n_noise_levels: int | None
+    noise_scale: float | None
+    score_target: str | None
+    reward_coef: float | None
+    ortho_coef: float | None
+    psi_target_mode: str | None
+    psi_tau: float | None
+    critic_trains_psi: bool | None
+    exploration_epsilon: float | None
+    ucb_coef: float | None
+    critic_loss_coef: float | None
+    temperature_loss: str | None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,31 +111,42 @@ class DiffRepSettings:
 
     @classmethod
     def resolve(
-        cls, variant: str | None, explicit: dict[str, Any], policy_kwargs: dict[str, Any] | None
+        cls,
+        variant: str | None,
+        explicit: dict[str, Any],
+        policy_kwargs: dict[str, Any] | None,
+        algorithm: str = "DiffRepSAC",
+        defaults: dict[str, Any] | None = None,
     ) -> tuple[DiffRepSettings, dict[str, Any]]:
         """
         Merge, for every setting, the first of: the explicit argument (not ``None``), the ``policy_kwargs`` entry
-        (for the settings the policy shares, :data:`POLICY_SETTINGS`), the variant's value, the library default.
-        ``policy_kwargs`` are merged over the variant's network settings in the same way (see
+        (for the settings the policy shares, :data:`POLICY_SETTINGS`), the variant's value, the algorithm's default,
+        the library default. ``policy_kwargs`` are merged over the variant's network settings in the same way (see
         :func:`resolve_policy_kwargs`), and receive the shared settings.
 
         :param variant: ``None`` (library defaults) or a key of :data:`~sb3_diffrep.common.variants.VARIANTS`
-        :param explicit: Diff-SR arguments as passed to ``DiffRepSAC`` (``None``: not set)
+        :param explicit: Diff-SR arguments as passed to the algorithm (``None``: not set)
         :param policy_kwargs: ``policy_kwargs`` as passed
+        :param algorithm: The algorithm's name, for error messages
+        :param defaults: The algorithm's own defaults over the library's (e.g. TD3's critic loss scale 1)
         :return: ``(settings, policy_kwargs)``, fully resolved
+        :raises TypeError: For an argument that is not a Diff-SR setting
         """
+        unknown = [name for name in explicit if name not in LIBRARY_DEFAULTS]
+        if unknown:
+            raise TypeError(f"{algorithm}.__init__() got an unexpected keyword argument {unknown[0]!r}")
         if variant is not None and variant not in VARIANTS:
             raise ValueError(f"Unknown variant {variant!r}: expected None or one of {list(VARIANTS)}")
         preset = VARIANTS[variant] if variant is not None else {"algorithm": {}, "policy": {}}
         user_policy_kwargs = dict(policy_kwargs or {})
-        values = {**LIBRARY_DEFAULTS, **preset["algorithm"]}
+        values = {**LIBRARY_DEFAULTS, **(defaults or {}), **preset["algorithm"]}
         for name in POLICY_SETTINGS:
             if name in user_policy_kwargs:
                 given = explicit.get(name)
                 if given is not None and given != user_policy_kwargs[name]:
                     raise ValueError(
                         f"policy_kwargs[{name!r}]={user_policy_kwargs[name]!r} conflicts with {name}={given!r}: "
-                        f"set it once, as a DiffRepSAC argument"
+                        f"set it once, as a {algorithm} argument"
                     )
                 values[name] = user_policy_kwargs[name]
         values.update({key: value for key, value in explicit.items() if value is not None})

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3.common.base_class import maybe_make_env
@@ -10,15 +10,12 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, ReplayBufferSamples, Schedule
-from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from stable_baselines3.sac import SAC
 
-from sb3_diffrep.common.algorithm import DiffRepAlgorithm, StepInputs
-from sb3_diffrep.common.bonus import EllipticalBonus
-from sb3_diffrep.common.losses import orthonormality_regularizer
-from sb3_diffrep.common.rff import RFFHead
+from sb3_diffrep.common.algorithm import StepInputs
 from sb3_diffrep.common.settings import DiffRepSettings
-from sb3_diffrep.common.validation import check_action_space, check_fraction
+from sb3_diffrep.common.target_critic import TargetCriticAlgorithm
+from sb3_diffrep.common.validation import check_action_space
 from sb3_diffrep.diffrep_sac.policies import (
     CnnPolicy,
     DiffRepCritic,
@@ -30,16 +27,7 @@ from sb3_diffrep.diffrep_sac.policies import (
 )
 
 
-def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchObs:
-    """Stack two observation batches (tensors or dicts of tensors) along the batch dimension."""
-    if isinstance(first, dict):
-        assert isinstance(second, dict)
-        return {key: th.cat([first[key], second[key]]) for key in first}
-    assert isinstance(second, th.Tensor)
-    return th.cat([first, second])
-
-
-class DiffRepSAC(DiffRepAlgorithm, SAC):
+class DiffRepSAC(TargetCriticAlgorithm, SAC):
     """
     Diffusion Spectral Representation (Diff-SR, "Diff-Rep") with Soft Actor-Critic.
 
@@ -262,51 +250,9 @@ class DiffRepSAC(DiffRepAlgorithm, SAC):
             _init_setup_model=False,
         )
         self.variant = variant
-        self._store_settings(settings, check_finite)
-        self.ortho_coef = settings.ortho_coef
-        self.psi_target_mode = settings.psi_target_mode
-        self.psi_tau: float = tau if settings.psi_tau is None else settings.psi_tau
-        self.ucb_coef = settings.ucb_coef
-        self.critic_loss_coef = settings.critic_loss_coef
-        self.temperature_loss = settings.temperature_loss
-        self.encoder_tau = check_fraction("encoder_tau", encoder_tau)
-        # Checked by EllipticalBonus when the bonus is built (ucb_coef > 0).
-        self.ucb_regularization = ucb_regularization
-        self.ucb_momentum = ucb_momentum
-        self.ucb_update_interval = ucb_update_interval
-        self.ucb_bonus: EllipticalBonus | None = None
+        self._store_target_settings(settings, check_finite, encoder_tau, ucb_regularization, ucb_momentum, ucb_update_interval)
         if _init_setup_model:
             self._setup_model()
-
-    def _setup_model(self) -> None:
-        super()._setup_model()
-        self.ucb_bonus = None
-        if self.ucb_coef > 0:
-            self.ucb_bonus = EllipticalBonus(
-                cast(RFFHead, self.critic.q_networks[0]).features_dim,
-                coef=self.ucb_coef,
-                regularization=self.ucb_regularization,
-                momentum=self.ucb_momentum,
-                update_interval=self.ucb_update_interval,
-            ).to(self.device)
-
-    def _create_aliases(self) -> None:
-        super()._create_aliases()
-        self.psi_target = self.policy.psi_target
-        # ψ is batched over (s, a) and (s′, a′) unless it normalises over its batch (a BatchNorm in a custom extractor).
-        self._batch_psi = not any(
-            isinstance(module, th.nn.modules.batchnorm._BatchNorm) for module in self.critic.psi.modules()
-        )
-        # Running statistics of normalisation layers are copied to their Polyak targets (τ = 1), as SB3 does.
-        self._psi_stats = get_parameters_by_name(self.representation.psi, ["running_"])
-        self._psi_target_stats = [] if self.psi_target is None else get_parameters_by_name(self.psi_target, ["running_"])
-        # The Polyak copies of (parts of) ψ's encoder behind latent diffusion targets (image observations or keys).
-        assert self.representation.psi.features_extractor is not None
-        pairs = self.policy.diffusion_target.encoder_pairs(self.representation.psi.features_extractor)
-        self._encoder_params = [param for online, _ in pairs for param in online.parameters()]
-        self._target_encoder_params = [param for _, copied in pairs for param in copied.parameters()]
-        self._encoder_stats = [stat for online, _ in pairs for stat in get_parameters_by_name(online, ["running_"])]
-        self._target_encoder_stats = [stat for _, copied in pairs for stat in get_parameters_by_name(copied, ["running_"])]
 
     def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:
         """SAC's order: ``a_π ~ π(·|s)`` and the temperature update before the critic."""
@@ -327,72 +273,10 @@ class DiffRepSAC(DiffRepAlgorithm, SAC):
         self._temperature_step(log_prob, logs, step)
         return ent_coef
 
-    def _critic_step(
-        self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor | None, logs: dict[str, list[float]], step: int
-    ) -> None:
-        """
-        Critic update: ``Q_k = w_kᵀ φ_k(s,a) + b_k`` with ``φ_k = ELU(W_k RFF_k(ψ(s,a)))`` regressed on the soft Bellman
-        target with clipped double Q, ``r (+ UCB bonus) + γ(1 − d)(min_k Q̄_k(ψ̄(s′,a′)) − α log π(a′|s′))``. ψ is
-        stepped too, by its own optimizer, only with ``critic_trains_psi``.
-
-        :param replay_data: The minibatch
-        :param ent_coef: α
-        :param logs: Where to append the losses
-        :param step: Gradient step (over the run), for error messages
-        """
-        assert ent_coef is not None
-        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+    def _next_actions(self, replay_data: ReplayBufferSamples, step: int) -> tuple[th.Tensor, th.Tensor | None]:
+        """``a′ ~ π(·|s′)`` and ``log π(a′|s′)``, for the soft Bellman target."""
         with th.no_grad():
-            next_actions, next_log_prob = self._actor_action_log_prob(replay_data.next_observations, step)
-        psi, next_psi = self._critic_psi(replay_data, next_actions)
-        heads = [cast(RFFHead, q_net) for q_net in self.critic.q_networks]
-        head_input = self.critic.head_input(psi)
-        head_outputs = [q_net.features(head_input) for q_net in heads]
-        current_q_values = [q_net.output(phi) for q_net, (phi, _) in zip(heads, head_outputs, strict=True)]
-        rewards = replay_data.rewards
-        if self.ucb_bonus is not None:
-            # Optimism (paper Algorithm 1): r + c·√(φᵀ Σ⁻¹ φ), Σ = λI + Σ φφᵀ.
-            phi = head_outputs[0][0].detach()
-            self.ucb_bonus.update(phi, self.replay_buffer.size() * self.n_envs)  # type: ignore[union-attr]
-            bonus = self.ucb_bonus(phi)
-            rewards = rewards + bonus
-            logs["ucb_bonus"].append(bonus.mean().item())
-        with th.no_grad():
-            next_q_values = th.cat(self.critic_target.q_values(next_psi), dim=1)
-            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
-            next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
-            target_q_values = rewards + (1 - replay_data.dones) * discounts * next_q_values
-        critic_loss = self._q_loss(current_q_values, target_q_values)
-        logs["critic_loss"].append(self._check_loss("critic_loss", critic_loss.item(), step))
-        if self.ortho_coef > 0:
-            ortho_loss = sum(orthonormality_regularizer(pre) for _, pre in head_outputs)
-            assert isinstance(ortho_loss, th.Tensor)
-            logs["ortho_loss"].append(self._check_loss("ortho_loss", ortho_loss.item(), step))
-            critic_loss = critic_loss + self.ortho_coef * ortho_loss
-        self._apply_critic_loss(critic_loss)
-
-    def _critic_psi(self, replay_data: ReplayBufferSamples, next_actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """
-        ψ features of the critic's current pairs ``(s, a)`` and of the target's next pairs ``(s′, a′)``.
-
-        When both are read from the same network without gradient (``psi_target_mode="online"``, the critic not
-        training ψ), the two batches go through ψ in one forward pass (equal to two passes up to floating-point
-        rounding; not done when ψ contains BatchNorm, whose statistics would mix the batches).
-
-        :param replay_data: The minibatch
-        :param next_actions: ``a′ ~ π(·|s′)``
-        :return: ``(ψ(s, a), ψ_target(s′, a′))``
-        """
-        if self.critic.psi is self.critic_target.psi and not self.critic_trains_psi and self._batch_psi:
-            with th.no_grad():
-                observations = _concatenate_observations(replay_data.observations, replay_data.next_observations)
-                both = self.critic.psi(observations, th.cat([replay_data.actions, next_actions]))
-            return both[: replay_data.actions.shape[0]], both[replay_data.actions.shape[0] :]
-        with th.set_grad_enabled(self.critic_trains_psi):
-            psi = self.critic.psi(replay_data.observations, replay_data.actions)
-        with th.no_grad():
-            next_psi = self.critic_target.psi(replay_data.next_observations, next_actions)
-        return psi, next_psi
+            return self._actor_action_log_prob(replay_data.next_observations, step)
 
     def _actor_step(self, observations: PyTorchObs, inputs: StepInputs, logs: dict[str, list[float]], step: int) -> None:
         """SAC's actor update on this step's ``a_π`` (see ``_soft_actor_update``)."""
@@ -402,36 +286,3 @@ class DiffRepSAC(DiffRepAlgorithm, SAC):
     def _targets_due(self, step: int) -> bool:
         """Every ``target_update_interval``-th gradient step, counted over the whole run."""
         return step % self.target_update_interval == 0
-
-    def _update_targets(self) -> None:
-        """
-        Polyak updates: the critic heads' target (``tau``), ψ̄ (``psi_tau``), the image encoder's copy behind the
-        latent diffusion target (``encoder_tau``); running statistics of normalisation layers are copied (τ = 1).
-        """
-        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-        polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-        if self.psi_target is not None:
-            polyak_update(self.representation.psi.parameters(), self.psi_target.parameters(), self.psi_tau)
-            polyak_update(self._psi_stats, self._psi_target_stats, 1.0)
-        if self._encoder_params:
-            polyak_update(self._encoder_params, self._target_encoder_params, self.encoder_tau)
-            polyak_update(self._encoder_stats, self._target_encoder_stats, 1.0)
-
-    def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "psi_target",
-            "ucb_bonus",
-            "_psi_stats",
-            "_psi_target_stats",
-            "_encoder_stats",
-            "_target_encoder_stats",
-            "_encoder_params",
-            "_target_encoder_params",
-        ]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts, saved_pytorch_variables = super()._get_torch_save_params()
-        if self.ucb_bonus is not None:
-            state_dicts.append("ucb_bonus")
-        return state_dicts, saved_pytorch_variables

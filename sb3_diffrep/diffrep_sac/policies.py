@@ -17,17 +17,18 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
-from sb3_diffrep.common.diffusion_targets import DictStateTarget, DiffusionTarget, LatentTarget
+from sb3_diffrep.common.diffusion_targets import DiffusionTarget
 from sb3_diffrep.common.policies import (
+    DiffRepCritic,
     DiffRepRepresentation,
-    PsiCritic,
     PsiNetwork,
     RepresentationPolicyMixin,
+    TargetCriticPolicyMixin,
+    default_optimizer_kwargs,
 )
-from sb3_diffrep.common.rff import RFFHead
-from sb3_diffrep.common.torch_layers import TanhRescale, orthogonal_init
-from sb3_diffrep.common.validation import check_action_space, check_arch, check_bool, check_choice, check_positive_int
 from sb3_diffrep.common.settings import PSI_TARGET_MODES
+from sb3_diffrep.common.torch_layers import TanhRescale, orthogonal_init
+from sb3_diffrep.common.validation import check_action_space, check_arch, check_bool, check_positive_int
 
 __all__ = [
     "PSI_TARGET_MODES",
@@ -46,61 +47,6 @@ __all__ = [
     "check_arch",
     "check_positive_int",
 ]
-
-
-def _critic_arch(critic_net_arch: list[int] | None, net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
-    """
-    Hidden widths of each Q head after the RFF layer: ``critic_net_arch`` if given, else SAC's reading of
-    ``net_arch`` (a list: actor and critic; a dict: its ``qf`` entry), else ``[256]``.
-    """
-    if critic_net_arch is None and isinstance(net_arch, dict) and "qf" in net_arch:
-        critic_net_arch = list(net_arch["qf"])
-    elif critic_net_arch is None and isinstance(net_arch, list | tuple):
-        critic_net_arch = list(net_arch)
-    return check_arch("policy_kwargs['critic_net_arch']", [256] if critic_net_arch is None else critic_net_arch)
-
-
-def _check_psi_routing(psi_target_mode: Any, critic_trains_psi: Any) -> tuple[str, bool]:
-    """:return: ``(psi_target_mode, critic_trains_psi)``, checked alone and together"""
-    mode = check_choice("psi_target_mode", psi_target_mode, PSI_TARGET_MODES)
-    if check_bool("critic_trains_psi", critic_trains_psi) and mode == "ema":
-        raise ValueError(
-            "critic_trains_psi=True cannot be combined with psi_target_mode='ema' (the critic then reads the Polyak "
-            "copy ψ̄, which no loss trains); use 'online' or 'ema_next'"
-        )
-    return mode, bool(critic_trains_psi)
-
-
-class DiffRepCritic(PsiCritic):
-    """
-    Critic with ``n_critics`` RFF heads on one shared ψ: ``Q_k(s,a) = w_kᵀ ELU(W_k · RFF_k(ψ(s,a))) + b_k``.
-    ψ is held by reference, not as a submodule (:class:`~sb3_diffrep.common.policies.PsiCritic`).
-
-    :param observation_space: Observation space
-    :param action_space: Action space
-    :param psi: The ψ network the heads read (held by reference)
-    :param n_critics: Number of Q heads
-    :param rff_dim: Number of RFF frequencies per head
-    :param net_arch: Hidden widths after the RFF layer
-    :param rff_kind: ``"sin"`` or ``"sincos"``
-    :param layer_norm: Whether the heads use LayerNorm
-    """
-
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        psi: PsiNetwork,
-        n_critics: int,
-        rff_dim: int,
-        net_arch: list[int],
-        rff_kind: str = "sin",
-        layer_norm: bool = False,
-    ) -> None:
-        super().__init__(observation_space, action_space, psi)
-        self.q_networks.extend(
-            [RFFHead(psi.psi_dim, rff_dim, net_arch, kind=rff_kind, layer_norm=layer_norm) for _ in range(n_critics)]
-        )
 
 
 class DiffRepActor(Actor):
@@ -159,7 +105,7 @@ class DiffRepActor(Actor):
         return data
 
 
-class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
+class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc]
     """
     Policy class for DiffRepSAC: SB3's SAC actor, the Diff-SR representation and the RFF critic.
 
@@ -267,8 +213,9 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
     ):
         check_action_space(action_space)
         check_bool("policy_kwargs['share_features_extractor']", share_features_extractor)
-        self.critic_net_arch = _critic_arch(critic_net_arch, net_arch)
-        self.n_critics = check_positive_int("policy_kwargs['n_critics']", n_critics)
+        self._set_critic_options(
+            net_arch, critic_net_arch, n_critics, psi_target_mode, critic_trains_psi, diffusion_target_keys
+        )
         self._set_representation_options(
             psi_dim=psi_dim,
             psi_net_arch=psi_net_arch,
@@ -286,12 +233,9 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
             psi_input_embedding=psi_input_embedding,
             reward_net_arch=self.critic_net_arch,
         )
-        self.psi_target_mode, self.critic_trains_psi = _check_psi_routing(psi_target_mode, critic_trains_psi)
-        self.diffusion_target_keys = None if diffusion_target_keys is None else list(diffusion_target_keys)
         self.actor_log_std_bounds = actor_log_std_bounds
         self.actor_layer_norm, self.actor_ortho_init = actor_layer_norm, actor_ortho_init
-        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
-            optimizer_kwargs = dict(fused=True)  # one kernel per step, not a loop over the parameters (perf-notes)
+        optimizer_kwargs = default_optimizer_kwargs(optimizer_class, optimizer_kwargs)
         super().__init__(
             observation_space,
             action_space,
@@ -324,29 +268,7 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
 
         if not self.share_features_extractor:
             self.representation = self.make_representation()
-        self.representation.optimizer = self.make_representation_optimizer(
-            self.representation, self.optimizer_class, self.optimizer_kwargs
-        )
-        if self.psi_target_mode == "online":
-            self.psi_target = None
-            critic_psi = target_psi = self.representation.psi
-        else:
-            self.psi_target = self.make_psi()
-            self.psi_target.load_state_dict(self.representation.psi.state_dict())
-            self.psi_target.requires_grad_(False)
-            self.psi_target.set_training_mode(False)
-            target_psi = self.psi_target
-            critic_psi = self.psi_target if self.psi_target_mode == "ema" else self.representation.psi
-
-        self.critic = self.make_critic(psi=critic_psi)
-        self.critic_target = self.make_critic(psi=target_psi)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.set_training_mode(False)
-        # The critic optimizer steps the Q heads only; with critic_trains_psi, the critic loss's gradient on ψ is
-        # applied by ψ's one optimizer, representation.optimizer (see DiffRepSAC._critic_step).
-        self.critic.optimizer = self.optimizer_class(
-            [{"params": list(self.critic.parameters())}], lr=lr_schedule(1), **self.optimizer_kwargs  # type: ignore[call-arg]
-        )
+        self._build_critics(lr_schedule)
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> DiffRepActor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
@@ -359,60 +281,17 @@ class DiffRepSACPolicy(RepresentationPolicyMixin, SACPolicy):
             detach_features=detach_features,
         ).to(self.device)
 
-    def make_critic(  # type: ignore[override]
-        self, features_extractor: BaseFeaturesExtractor | None = None, psi: PsiNetwork | None = None
-    ) -> DiffRepCritic:
-        """
-        :param features_extractor: Unused (ψ carries the features extractor); kept for SB3's signature
-        :param psi: The ψ network the heads read; defaults to the online ψ
-        :return: A critic with ``n_critics`` RFF heads
-        """
-        return DiffRepCritic(
-            self.observation_space,
-            self.action_space,  # type: ignore[arg-type]
-            psi=self.representation.psi if psi is None else psi,
-            n_critics=self.n_critics,
-            rff_dim=self.rff_dim,
-            net_arch=self.critic_net_arch,
-            rff_kind=self.rff_kind,
-            layer_norm=self.layer_norm,
-        ).to(self.device)
-
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
             share_features_extractor=self.share_features_extractor,
             normalize_images=self.normalize_images,
-            **self._representation_constructor_parameters(),
-            critic_net_arch=self.critic_net_arch,
-            psi_target_mode=self.psi_target_mode,
-            critic_trains_psi=self.critic_trains_psi,
-            diffusion_target_keys=self.diffusion_target_keys,
+            **self._critic_constructor_parameters(),
             actor_log_std_bounds=self.actor_log_std_bounds,
             actor_layer_norm=self.actor_layer_norm,
             actor_ortho_init=self.actor_ortho_init,
         )
         return data
-
-    @property
-    def target_encoder(self) -> nn.Module | None:
-        """
-        The Polyak copy of ψ's image encoder that computes the latent diffusion target: the encoder (``CnnPolicy``), a
-        ``ModuleDict`` of the copies per image key (``Dict`` observations), ``None`` without images to diffuse.
-        """
-        if isinstance(self.diffusion_target, LatentTarget):
-            return self.diffusion_target.encoder
-        if isinstance(self.diffusion_target, DictStateTarget) and self.diffusion_target.image_keys:
-            return self.diffusion_target.encoders
-        return None
-
-    def set_training_mode(self, mode: bool) -> None:
-        # SB3 calls this up to three times per env step (collect_rollouts, predict, train); each call walks every
-        # module, so skip the walk when nothing would change.
-        if all(module.training == mode for module in (self, self.actor, self.critic, self.representation)):
-            return
-        super().set_training_mode(mode)
-        self.representation.train(mode)
 
 
 class DiffRepCnnPolicy(DiffRepSACPolicy):
