@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import os
 import runpy
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -143,18 +144,79 @@ class ParallelTrainCallback(rl_zoo3.callbacks.ParallelTrainCallback):
             super()._on_rollout_end()
 
 
+#: Environment variables of the optuna RDB storage that ``-optimize --storage <database URL>`` gets (see
+#: :func:`heartbeat_storage`), with their defaults: seconds between a running trial's heartbeats, seconds without one
+#: after which another worker marks the trial failed, and how often a failed trial is tried again.
+STORAGE_ENVIRONMENT = {
+    "SB3_DIFFREP_OPTUNA_HEARTBEAT": 60,
+    "SB3_DIFFREP_OPTUNA_GRACE": 120,
+    "SB3_DIFFREP_OPTUNA_RETRIES": 3,
+}
+
+
+def heartbeat_storage(storage: Any) -> Any:
+    """
+    A database storage with a heartbeat, for ``-optimize`` with several workers on one study: a trial whose worker
+    died (killed, node lost) stops beating; after the grace period the next worker to start a trial marks it failed
+    and ``RetryFailedTrialCallback`` queues it again (same parameters), instead of leaving it RUNNING forever (which
+    the zoo's ``--max-total-trials`` counts as done). The intervals and the retry count are read from
+    :data:`STORAGE_ENVIRONMENT`.
+
+    :param storage: What the zoo passes to ``optuna.create_study``
+    :return: An ``optuna.storages.RDBStorage`` with the heartbeat for a database URL (``postgresql://``,
+        ``mysql://``, ``sqlite://``); anything else unchanged (a journal file's storage, ``None``)
+    """
+    if not isinstance(storage, str) or "://" not in storage:
+        return storage
+    values = {}
+    for name, default in STORAGE_ENVIRONMENT.items():
+        text = os.environ.get(name, str(default))
+        if not text.isdigit() or (int(text) == 0 and name != "SB3_DIFFREP_OPTUNA_RETRIES"):
+            raise ValueError(f"{name} must be a whole number of seconds > 0 (retries: >= 0), got {text!r}")
+        values[name] = int(text)
+    return optuna.storages.RDBStorage(
+        storage,
+        heartbeat_interval=values["SB3_DIFFREP_OPTUNA_HEARTBEAT"],
+        grace_period=values["SB3_DIFFREP_OPTUNA_GRACE"],
+        failed_trial_callback=optuna.storages.RetryFailedTrialCallback(max_retry=values["SB3_DIFFREP_OPTUNA_RETRIES"]),
+    )
+
+
+@contextlib.contextmanager
+def _study_storage_with_heartbeat() -> Iterator[None]:
+    """Inside the block, ``optuna.create_study`` (as rl_zoo3 calls it) gets :func:`heartbeat_storage`'s storage."""
+    create_study = optuna.create_study
+
+    def create(*args: Any, storage: Any = None, **kwargs: Any) -> optuna.Study:
+        return create_study(*args, storage=heartbeat_storage(storage), **kwargs)
+
+    optuna.create_study = create  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        optuna.create_study = create_study
+
+
 class DiffRepExperimentManager(ExperimentManager):
     """
     The zoo's ExperimentManager, telling the DiffRepSAC sampler which ``policy_kwargs`` the YAML entry has, and
     evaluating on the YAML entry's ``env_kwargs`` when no ``--eval-env-kwargs`` are given (rl_zoo3 2.9 binds the eval
     env's kwargs before it reads the entry, so e.g. the 27-dim ``Ant-v5`` entry was evaluated on the 105-dim Ant), and
-    running rl_zoo3's ``ParallelTrainCallback`` as :class:`ParallelTrainCallback`, which reloads any algorithm.
+    running rl_zoo3's ``ParallelTrainCallback`` as :class:`ParallelTrainCallback`, which reloads any algorithm. With
+    ``-optimize --storage <database URL>``, the study's storage has a heartbeat (:func:`heartbeat_storage`), and
+    each trial records the worker that ran it (user attributes ``worker_host`` and ``worker_pid``).
     """
 
     def objective(self, trial: optuna.Trial) -> float:
         if self.algo == ALGO_NAME:
             _yaml_policy_kwargs.set(dict(self._hyperparams.get("policy_kwargs") or {}))
+        trial.set_user_attr("worker_host", os.uname().nodename)
+        trial.set_user_attr("worker_pid", os.getpid())
         return super().objective(trial)
+
+    def hyperparameters_optimization(self) -> None:
+        with _study_storage_with_heartbeat():
+            super().hyperparameters_optimization()
 
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[dict[str, Any], Any, Any, Any]:
         processed = super()._preprocess_hyperparams(hyperparams)

@@ -145,7 +145,8 @@ def test_parallel_jobs_give_the_sequential_results(tmp_path):
 def test_a_run_finished_by_another_process_meanwhile_is_left_as_it_is(tmp_path):
     """Two commands on one folder: a run listed as to do but finished by the other before the lock is not rerun."""
     from sb3_diffrep.benchmark.runner import RunFinishedError
-    from sb3_diffrep.benchmark.scheduler import RunTask, _run_here
+    from sb3_diffrep.benchmark.executors import InProcessExecutor
+    from sb3_diffrep.benchmark.scheduler import RunTask
 
     label = Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32))
     task = RunTask("sac", label, "Pendulum-v1", 0, 200, 100, 2, tmp_path, tmp_path / "checkpoints", 0)
@@ -155,7 +156,7 @@ def test_a_run_finished_by_another_process_meanwhile_is_left_as_it_is(tmp_path):
     task.csv_path.with_suffix(".done").touch()  # finished after this command listed it
     with pytest.raises(RunFinishedError, match="finished by another process"):
         task.run()
-    assert [status for _, status, _ in _run_here([task])] == ["finished"]
+    assert [status for _, (status, _) in InProcessExecutor().map([task])] == ["finished"]
     assert task.csv_path.read_text() == "the other process's results\n"
 
 

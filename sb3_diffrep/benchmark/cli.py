@@ -1,5 +1,5 @@
 """
-Side-by-side benchmark of DiffRepSAC against SB3 SAC, TQC and CrossQ.
+Side-by-side benchmark of the Diff-SR algorithms against SB3 SAC, TD3, TQC and CrossQ (and RecurrentPPO on POMDPs).
 
 Every algorithm runs under the same protocol: a separate evaluation env (seeded apart from the training env),
 deterministic evaluation episodes every ``--eval-freq`` env steps, the same seeds and the same env kwargs.
@@ -23,11 +23,17 @@ every env and label with runs in the folder, so a command on a subset keeps the 
 Each run also writes ``seed<k>.json`` (the commit it ran on, versions, effective settings). Runs that finished are
 skipped when the command is run again; a run that was interrupted (even by ``kill -9``) continues from its last
 checkpoint (every ``--checkpoint-freq`` env steps, in ``--checkpoint-dir``) and writes the same evaluations as an
-uninterrupted run. ``--jobs N`` runs N runs at a time in worker processes (one torch thread each by default).
+uninterrupted run. ``--jobs N`` runs N runs at a time in worker processes (one torch thread each by default);
+``--executor dask`` runs them on dask.distributed instead (:mod:`~sb3_diffrep.benchmark.executors`): a
+``LocalCluster`` of N workers on 127.0.0.1, or with ``--scheduler ADDRESS`` any running cluster (a run lost with its
+worker is rescheduled and resumes from its checkpoint: put ``--checkpoint-dir`` on a path every worker sees).
+``--device cuda`` builds every model on the GPU (not a setting of the run: a run may resume on another device).
 For short budgets the warm-up (``learning_starts``) of every algorithm is capped at a quarter of the run.
 
     python -m sb3_diffrep.benchmark --profile standard --jobs 2 --out docs/results/standard   # MuJoCo suite, CrossQ
     python -m sb3_diffrep.benchmark --profile pomdp --seed 1 --out bench_pomdp   # only seed 1 (split a campaign)
+    python -m sb3_diffrep.benchmark --profile standard --executor dask --scheduler tcp://10.0.0.5:8786 \
+        --checkpoint-dir /shared/checkpoints --device cuda --out /shared/bench   # on a running dask cluster
     python -m sb3_diffrep.benchmark --profile pomdp --summarize --out bench_pomdp --reference docs/results/standard
 
 ``--seed S [S ...]`` runs exactly those seeds (``--seeds K``: ``0 .. K-1``), so that machines can share a campaign and
@@ -52,6 +58,7 @@ from sb3_diffrep.benchmark.config import evaluate_kwargs
 from sb3_diffrep.benchmark.profiles import AD_HOC_PROFILE, PROFILES, Label, Profile
 from sb3_diffrep.benchmark.relabel import RelabelError, relabel_runs
 from sb3_diffrep.benchmark.runner import RecordedSettingsError, RunLockedError
+from sb3_diffrep.benchmark.executors import EXECUTORS, DaskExecutor, Executor, InProcessExecutor, ProcessPoolExecutor
 from sb3_diffrep.benchmark.scheduler import RunTask, run_tasks
 from sb3_diffrep.benchmark.summary import envs_on_record, summarize
 from sb3_diffrep.benchmark.throughput import throughput
@@ -92,6 +99,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", default="benchmark_results")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default; with --jobs > 1: 1)")
     parser.add_argument("--jobs", type=int, default=1, help="runs at a time, each in its own worker process")
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default="process",
+        help="process: the standard library's process pool (--jobs > 1; --jobs 1 runs here); dask: dask.distributed, a "
+        "LocalCluster of --jobs workers on 127.0.0.1 or the cluster at --scheduler (the [cluster] extra)",
+    )
+    parser.add_argument("--scheduler", help="with --executor dask: the address (or scheduler file) of a running cluster")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device of every run")
     parser.add_argument("--checkpoint-freq", type=int, default=5000, help="env steps between run checkpoints (0: none)")
     parser.add_argument("--checkpoint-dir", help="folder of the run checkpoints (default: <out>/checkpoints)")
     parser.add_argument("--throughput", action="store_true", help="measure env steps/s side by side instead")
@@ -207,6 +223,7 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
                         out,
                         checkpoints,
                         args.checkpoint_freq,
+                        device=args.device,
                     )
                 )
     return tasks
@@ -249,6 +266,17 @@ def relabel(args: argparse.Namespace, profile: Profile, parser: argparse.Argumen
 def checkpoint_root(args: argparse.Namespace) -> Path:
     """:return: The folder of the run checkpoints: ``--checkpoint-dir``, default ``<out>/checkpoints``"""
     return Path(args.checkpoint_dir) if args.checkpoint_dir else Path(args.out) / "checkpoints"
+
+
+def make_executor(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Executor:
+    """:return: The executor that ``--executor``, ``--scheduler``, ``--jobs`` and ``--threads`` choose"""
+    if args.jobs < 1:
+        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.executor == "dask":
+        return DaskExecutor(args.jobs, args.threads or 1, args.scheduler)
+    if args.scheduler is not None:
+        parser.error("--scheduler goes with --executor dask")
+    return ProcessPoolExecutor(args.jobs, args.threads or 1) if args.jobs > 1 else InProcessExecutor()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -298,7 +326,7 @@ def main(argv: list[str] | None = None) -> None:
     labels = select_labels(args, profile, parser)
     tasks = plan_tasks(args, profile, labels)
     try:
-        problems = run_tasks(tasks, jobs=args.jobs, threads=args.threads or 1)
+        problems = run_tasks(tasks, make_executor(args, parser))
     except RecordedSettingsError as error:
         raise SystemExit(str(error)) from None
     # Every env and label on record in the folder, the profile's in its order: a command on a subset keeps the rest.

@@ -87,13 +87,14 @@ class RunCheckpoint:
     path: Path
     extras: dict[str, Any]
 
-    def restore(self, env: VecEnv, eval_env: VecEnv) -> BaseAlgorithm:
+    def restore(self, env: VecEnv, eval_env: VecEnv, device: str = "auto") -> BaseAlgorithm:
         """
         :param env: The run's training env, built anew
         :param eval_env: The run's evaluation env, built anew (its state is restored in place)
+        :param device: The torch device to load the model on
         :return: The model, ready for ``learn(remaining, reset_num_timesteps=False)``
         """
-        model = load_checkpoint(self.path, env=env)
+        model = load_checkpoint(self.path, env=env, device=device)
         assert isinstance(model, BaseAlgorithm)
         if self.extras["eval_env"]["captured"]:
             restore_env_state(eval_env, self.extras["eval_env"])

@@ -51,9 +51,12 @@ class PreparedRun:
     kwargs: dict[str, Any]
     seed: int
 
-    def new_model(self) -> BaseAlgorithm:
-        """:return: The model, built and seeded"""
-        return self.label.algorithm_class(self.entry.policy, self.env, seed=self.seed, **self.kwargs)
+    def new_model(self, device: str = "auto") -> BaseAlgorithm:
+        """
+        :param device: The torch device of the model (not a setting of the run: it is not recorded)
+        :return: The model, built and seeded
+        """
+        return self.label.algorithm_class(self.entry.policy, self.env, seed=self.seed, **{**self.kwargs, "device": device})
 
     def settings(self) -> dict[str, Any]:
         """:return: The effective settings, for the run's JSON"""
@@ -140,6 +143,7 @@ def run_one(
     overrides: dict[str, Any] | None = None,
     checkpoint_dir: Path | None = None,
     checkpoint_freq: int = 0,
+    device: str = "auto",
 ) -> None:
     """
     Train one (label, env, seed) and write its evaluation CSV and ``seed<k>.json``; ``<csv>.done`` marks completion.
@@ -157,6 +161,7 @@ def run_one(
     :param overrides: Constructor arguments replacing the entry's (see :func:`~sb3_diffrep.benchmark.config.merge_kwargs`)
     :param checkpoint_dir: The run's checkpoint folder
     :param checkpoint_freq: Env steps between checkpoints (0: none)
+    :param device: The torch device of the model (``auto``, ``cpu``, ``cuda``; a resumed run may change it)
     :raises RunLockedError: If another process is running it (``<checkpoint_dir>.lock``, else ``<csv>.lock``, is locked)
     :raises RecordedSettingsError: If the run's ``seed<k>.json`` records other settings or steps (nothing is written)
     :raises RunFinishedError: If it finished in another process (``<csv>.done``) before this one could take the lock:
@@ -175,7 +180,7 @@ def run_one(
             prepared.eval_env.close()
             raise RecordedSettingsError(f"{csv_path.with_suffix('')}: {describe_differences(differences)}")
         saved = latest_run_checkpoint(checkpoint_dir) if checkpoint_dir is not None else None
-        model = saved.restore(prepared.env, prepared.eval_env) if saved is not None else prepared.new_model()
+        model = saved.restore(prepared.env, prepared.eval_env, device) if saved is not None else prepared.new_model(device)
         if model.num_timesteps > steps:
             raise ValueError(f"The checkpoint {saved.path if saved else ''} is at step {model.num_timesteps} > {steps} steps")
         recorder = EvalRecorder(

@@ -1,28 +1,17 @@
-"""Running the (label, env, seed) runs of a benchmark: in this process, or in parallel worker processes."""
+"""The (label, env, seed) runs of a benchmark as tasks, and running them on an executor (:mod:`.executors`)."""
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import dataclasses
-import multiprocessing
-import os
-import signal
 import sys
 import time
-import traceback
-from collections.abc import Iterator
-from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
-import torch as th
-
+from sb3_diffrep.benchmark.executors import Executor, InProcessExecutor
 from sb3_diffrep.benchmark.profiles import Label
 from sb3_diffrep.benchmark.runinfo import describe_differences, recorded_differences, settings_with_steps
-from sb3_diffrep.benchmark.runner import RecordedSettingsError, RunFinishedError, RunLockedError, run_one, run_settings
-
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+from sb3_diffrep.benchmark.runner import RecordedSettingsError, run_one, run_settings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +29,7 @@ class RunTask:
     checkpoint_root: Path
     checkpoint_freq: int
     overrides: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False)
+    device: str = "auto"
 
     @property
     def csv_path(self) -> Path:
@@ -85,66 +75,9 @@ class RunTask:
             overrides=self.overrides,
             checkpoint_dir=self.checkpoint_dir,
             checkpoint_freq=self.checkpoint_freq,
+            device=self.device,
         )
         return time.perf_counter() - start
-
-
-def _die_with_parent(parent: int) -> None:
-    """
-    On Linux, have the kernel kill this worker when the command's process dies (``kill -9``, a crash), so that its run
-    stops with it and resumes from its checkpoint when the command is run again, instead of running on as an orphan.
-    """
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    except (OSError, AttributeError):  # not Linux: orphaned workers finish their run (the run lock keeps it single)
-        return
-    if os.getppid() != parent:  # the parent died before prctl
-        os._exit(1)
-
-
-def _worker(task: RunTask, threads: int, connection: Connection, parent: int) -> None:
-    """Run ``task`` in this (worker) process and send ``("done", seconds)``, ``("finished", text)`` (by another
-    process meanwhile), ``("locked", text)`` or ``("error", text)``."""
-    _die_with_parent(parent)
-    th.set_num_threads(threads)
-    try:
-        connection.send(("done", task.run()))
-    except RunFinishedError as error:
-        connection.send(("finished", str(error)))
-    except RunLockedError as error:
-        connection.send(("locked", str(error)))
-    except Exception:
-        connection.send(("error", traceback.format_exc()))
-    finally:
-        connection.close()
-
-
-def _run_in_processes(todo: list[RunTask], jobs: int, threads: int) -> Iterator[tuple[RunTask, str, Any]]:
-    """
-    Run each task in its own process (spawned: no fork of a process that holds torch's thread pools), ``jobs`` at a
-    time. A fresh process per run keeps the peak-memory column the run's own.
-
-    :return: ``(task, status, value)`` as runs end: ``("done", seconds)``, ``("finished", text)``, ``("locked", text)``
-        or ``("error", text)``
-    """
-    context = multiprocessing.get_context("spawn")
-    pending = list(todo)
-    running: dict[Any, tuple[Any, RunTask, Connection]] = {}
-    while pending or running:
-        while pending and len(running) < jobs:
-            task = pending.pop(0)
-            receiver, sender = context.Pipe(duplex=False)
-            process = context.Process(target=_worker, args=(task, threads, sender, os.getpid()), name=str(task))
-            process.start()
-            sender.close()
-            running[process.sentinel] = (process, task, receiver)
-        for sentinel in wait(list(running)):
-            process, task, receiver = running.pop(sentinel)
-            process.join()
-            status, value = receiver.recv() if receiver.poll() else ("error", f"worker exited with code {process.exitcode}")
-            receiver.close()
-            yield task, status, value
 
 
 def check_recorded_settings(tasks: list[RunTask]) -> None:
@@ -175,13 +108,12 @@ def check_recorded_settings(tasks: list[RunTask]) -> None:
         )
 
 
-def run_tasks(tasks: list[RunTask], jobs: int = 1, threads: int = 1) -> list[str]:
+def run_tasks(tasks: list[RunTask], executor: Executor | None = None) -> list[str]:
     """
     Run the unfinished tasks (finished ones are skipped; a task with a checkpoint resumes from it).
 
     :param tasks: The runs
-    :param jobs: Runs at a time, each in its own worker process (1: one after the other in this process)
-    :param threads: torch threads of each worker process
+    :param executor: Where they run (:mod:`~sb3_diffrep.benchmark.executors`; ``None``: one after the other here)
     :return: One line per run that failed or is being run by another process (exceptions are reported, not raised;
         ``KeyboardInterrupt`` and other ``BaseException`` stop everything)
     :raises RecordedSettingsError: Before running anything, if runs on record differ from their tasks
@@ -189,9 +121,13 @@ def run_tasks(tasks: list[RunTask], jobs: int = 1, threads: int = 1) -> list[str
     """
     check_recorded_settings(tasks)
     todo = [task for task in tasks if not task.done]
-    print(f"{len(tasks) - len(todo)} of {len(tasks)} runs already finished; {len(todo)} to run with {jobs} job(s)", flush=True)
+    executor = executor or InProcessExecutor()
+    print(
+        f"{len(tasks) - len(todo)} of {len(tasks)} runs already finished; {len(todo)} to run ({type(executor).__name__})",
+        flush=True,
+    )
     problems: list[str] = []
-    for i, (task, status, value) in enumerate(_run_here(todo) if jobs <= 1 else _run_in_processes(todo, jobs, threads), 1):
+    for i, (task, (status, value)) in enumerate(executor.map(todo), 1):
         if status == "locked":
             problems.append(f"{task}: being run by another process")
         elif status == "error":
@@ -205,15 +141,3 @@ def run_tasks(tasks: list[RunTask], jobs: int = 1, threads: int = 1) -> list[str
             outcome = status.upper()
         print(f"[{i}/{len(todo)}] {task}: {outcome}", flush=True)
     return problems
-
-
-def _run_here(todo: list[RunTask]) -> Iterator[tuple[RunTask, str, Any]]:
-    for task in todo:
-        try:
-            yield task, "done", task.run()
-        except RunFinishedError as error:
-            yield task, "finished", str(error)
-        except RunLockedError as error:
-            yield task, "locked", str(error)
-        except Exception:
-            yield task, "error", traceback.format_exc()

@@ -1,0 +1,188 @@
+"""
+Where the runs of a benchmark run: an :class:`Executor` takes the run tasks and yields each one's outcome as it ends.
+
+- :class:`InProcessExecutor`: one after the other in this process (``--jobs 1``, the default).
+- :class:`ProcessPoolExecutor`: the standard library's process pool, ``--jobs N`` runs at a time, each in a fresh
+  spawned worker process (one run per process: the peak-memory column is the run's own) with its own torch threads.
+  A worker that dies (killed, out of memory) breaks the pool; its runs are retried in a new pool, from their last
+  checkpoint, up to ``max_retries`` times.
+- :class:`DaskExecutor`: dask.distributed (``--executor dask``): a ``LocalCluster`` of ``--jobs`` single-threaded
+  worker processes bound to 127.0.0.1 (no dashboard), or the running cluster at ``--scheduler ADDRESS`` (any
+  deployment: dask-jobqueue's ``SLURMCluster``, Kubernetes, a hand-started scheduler). A run lost with its worker is
+  rescheduled by dask's scheduler (up to ``distributed.scheduler.allowed-failures`` worker deaths) and continues
+  from its last checkpoint, which must then be on a path every worker sees (``--checkpoint-dir``).
+
+A run's outcome: ``("done", seconds)``, ``("finished", text)`` (by another process meanwhile), ``("locked", text)``
+(being run by another process) or ``("error", traceback)``. Errors a run raises are outcomes, not exceptions.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import ctypes
+import ctypes.util
+import multiprocessing
+import os
+import signal
+import traceback
+from collections.abc import Iterator
+from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING, Any, Protocol
+
+import torch as th
+
+from sb3_diffrep.benchmark.runner import RunFinishedError, RunLockedError
+
+if TYPE_CHECKING:
+    from sb3_diffrep.benchmark.scheduler import RunTask
+
+__all__ = ["EXECUTORS", "DaskExecutor", "Executor", "InProcessExecutor", "Outcome", "ProcessPoolExecutor", "execute"]
+
+#: ``(status, value)``: see the module docstring.
+Outcome = tuple[str, Any]
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def execute(task: RunTask, threads: int = 0) -> Outcome:
+    """
+    Run one task where this is called (this process, a pool worker, a dask worker).
+
+    :param task: The run
+    :param threads: torch threads (0: leave torch's setting)
+    :return: Its outcome
+    """
+    if threads > 0:
+        th.set_num_threads(threads)
+    try:
+        return "done", task.run()
+    except RunFinishedError as error:
+        return "finished", str(error)
+    except RunLockedError as error:
+        return "locked", str(error)
+    except Exception:
+        return "error", traceback.format_exc()
+
+
+class Executor(Protocol):
+    """Runs tasks and yields ``(task, outcome)`` as each ends (in any order)."""
+
+    def map(self, tasks: list[RunTask]) -> Iterator[tuple[RunTask, Outcome]]: ...
+
+
+class InProcessExecutor:
+    """One run after the other, in this process (torch's threads as the command set them)."""
+
+    def map(self, tasks: list[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
+        for task in tasks:
+            yield task, execute(task)
+
+
+def _init_pool_worker(parent: int) -> None:
+    """
+    On Linux, have the kernel kill this worker when the command's process dies (``kill -9``, a crash), so that its run
+    stops with it and resumes from its checkpoint when the command is run again, instead of running on as an orphan.
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):  # not Linux: orphaned workers finish their run (the run lock keeps it single)
+        return
+    if os.getppid() != parent:  # the parent died before prctl
+        os._exit(1)
+
+
+class ProcessPoolExecutor:
+    """
+    The standard library's ``ProcessPoolExecutor``: ``jobs`` runs at a time, one spawned process per run.
+
+    :param jobs: Runs at a time
+    :param threads: torch threads of each run
+    :param max_retries: How often a run whose worker died is tried again (from its last checkpoint)
+    """
+
+    def __init__(self, jobs: int, threads: int = 1, max_retries: int = 2) -> None:
+        self.jobs, self.threads, self.max_retries = jobs, threads, max_retries
+
+    def map(self, tasks: list[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
+        attempts = dict.fromkeys(range(len(tasks)), 0)
+        pending = list(range(len(tasks)))
+        while pending:
+            lost: list[int] = []
+            with concurrent.futures.ProcessPoolExecutor(
+                max_workers=self.jobs,
+                mp_context=multiprocessing.get_context("spawn"),  # no fork of a process that holds torch's threads
+                initializer=_init_pool_worker,
+                initargs=(os.getpid(),),
+                max_tasks_per_child=1,
+            ) as pool:
+                futures = {pool.submit(execute, tasks[i], self.threads): i for i in pending}
+                for future in concurrent.futures.as_completed(futures):
+                    i = futures[future]
+                    try:
+                        yield tasks[i], future.result()
+                    except BrokenProcessPool:  # a worker died: every run still in the pool is lost with it
+                        attempts[i] += 1
+                        if attempts[i] > self.max_retries:
+                            yield tasks[i], ("error", f"its worker process died ({attempts[i]} tries)")
+                        else:
+                            lost.append(i)
+            pending = lost
+
+
+class DaskExecutor:
+    """
+    dask.distributed: a ``LocalCluster`` of ``jobs`` single-threaded workers on 127.0.0.1, or the cluster at
+    ``scheduler``. Needs the ``[cluster]`` extra (``pip install sb3-diffrep[cluster]``).
+
+    :param jobs: Workers of the ``LocalCluster`` (ignored with ``scheduler``)
+    :param threads: torch threads of each run
+    :param scheduler: Address of a running scheduler (``tcp://host:8786``, or a scheduler file's path); ``None``:
+        start a ``LocalCluster``
+    """
+
+    def __init__(self, jobs: int, threads: int = 1, scheduler: str | None = None) -> None:
+        self.jobs, self.threads, self.scheduler = jobs, threads, scheduler
+
+    def connect(self) -> tuple[Any, Any]:
+        """:return: ``(client, cluster)``: a ``distributed.Client`` and the ``LocalCluster`` it started (``None`` with a
+        ``scheduler``)"""
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as error:
+            raise ImportError("--executor dask needs dask.distributed: pip install 'sb3-diffrep[cluster]'") from error
+        if self.scheduler is not None:
+            if os.path.exists(self.scheduler):
+                return Client(scheduler_file=self.scheduler), None
+            return Client(self.scheduler), None
+        cluster = LocalCluster(
+            n_workers=self.jobs, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        )
+        return Client(cluster), cluster
+
+    def map(self, tasks: list[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
+        from distributed import as_completed
+
+        client, cluster = self.connect()
+        try:
+            # pure=False: a run writes files, equal arguments must not be merged into one task.
+            futures = {
+                client.submit(
+                    execute, task, self.threads, pure=False, key=f"run-{i}-{task.env_id}-{task.name}-{task.seed}"
+                ): task
+                for i, task in enumerate(tasks)
+            }
+            for future in as_completed(futures):
+                task = futures[future]
+                try:
+                    yield task, future.result()
+                except Exception as error:  # KilledWorker: its workers died more often than the scheduler allows
+                    yield task, ("error", f"{type(error).__name__}: {error}")
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+#: The ``--executor`` choices.
+EXECUTORS = ("process", "dask")
