@@ -66,7 +66,7 @@ def test_standard_profile_runs_and_budgets():
     sac_labels = ("diffrep_sac", *ablations, "sac_loop2024", "sac")
     expected = {(env, label): 50_000 for env in ENVS for label in sac_labels}
     crossq_labels = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
-    expected |= {(env, label): 20_000 for env in ENVS for label in crossq_labels}
+    expected |= {(env, label): 20_000 for env in ENVS for label in (*crossq_labels, "td3", "diffrep_td3")}
     expected |= {("HalfCheetah-v5", "crossq_zoo"): 20_000}
     assert budgets == expected
     tasks = standard_tasks()

@@ -110,6 +110,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="torch device of every run")
     parser.add_argument("--checkpoint-freq", type=int, default=5000, help="env steps between run checkpoints (0: none)")
     parser.add_argument("--checkpoint-dir", help="folder of the run checkpoints (default: <out>/checkpoints)")
+    _add_mode_arguments(parser)
+    return parser
+
+
+def _add_mode_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of the modes other than running a campaign: throughput, relabelling, summaries, comparisons."""
     parser.add_argument("--throughput", action="store_true", help="measure env steps/s side by side instead")
     parser.add_argument("--warmup", type=int, default=300, help="throughput mode: untimed env steps first")
     parser.add_argument("--rounds", type=int, default=3, help="throughput mode: alternating rounds")
@@ -155,7 +161,6 @@ def build_parser() -> argparse.ArgumentParser:
         "the move and --why), then rewrite the summary; nothing runs",
     )
     parser.add_argument("--why", default="", help="with --relabel: why the runs move (recorded in each seed<k>.json)")
-    return parser
 
 
 def select_labels(args: argparse.Namespace, profile: Profile, parser: argparse.ArgumentParser) -> dict[str, Label]:

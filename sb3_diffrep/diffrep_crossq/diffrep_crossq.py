@@ -31,10 +31,11 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, ReplayBufferSamples, Schedule
+from typing_extensions import Unpack
 
 from sb3_diffrep.common.algorithm import DiffRepAlgorithm, StepInputs
 from sb3_diffrep.common.policies import DiffRepRepresentation
-from sb3_diffrep.common.settings import DiffRepSettings
+from sb3_diffrep.common.settings import DiffRepKwargs, DiffRepSettings
 from sb3_diffrep.common.validation import check_action_space, check_bool
 from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQCritic, DiffRepCrossQPolicy, MlpPolicy, check_observation_space
 
@@ -75,6 +76,32 @@ def _refuse(unsupported: dict[str, Any]) -> None:
         if accepted is None or value != accepted:
             allowed = "" if accepted is None else f" (only {name}={accepted!r} is accepted)"
             raise ValueError(f"DiffRepCrossQ does not support {name}={value!r}{allowed}: {reason}")
+
+
+def _resolve_settings(
+    diffrep_kwargs: dict[str, Any], policy_kwargs: dict[str, Any] | None
+) -> tuple[DiffRepSettings, dict[str, Any]]:
+    """
+    :return: DiffRepCrossQ's settings and ``policy_kwargs``: DiffRepSAC's arguments that have no meaning here, or a
+        value other than the one CrossQ fixes (:data:`FIXED_SETTINGS`), are refused (:func:`_refuse`)
+    """
+    _refuse(
+        {
+            name: value
+            for name, value in diffrep_kwargs.items()
+            if name in _REFUSED or name not in DiffRepKwargs.__annotations__
+        }
+    )
+    user_policy_kwargs = dict(policy_kwargs or {})
+    if user_policy_kwargs.get("psi_target_mode", "online") != "online":
+        _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]})
+    settings, policy_kwargs = DiffRepSettings.resolve(
+        None, {**diffrep_kwargs, **FIXED_SETTINGS}, user_policy_kwargs, "DiffRepCrossQ"
+    )
+    # The algorithm reads these two (ψ is always online; the critic step routes the critic loss's gradient to ψ).
+    del policy_kwargs["psi_target_mode"], policy_kwargs["critic_trains_psi"]
+    check_bool("critic_trains_psi", settings.critic_trains_psi)  # DiffRepSAC's policy checks it; this one has none
+    return settings, policy_kwargs
 
 
 class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
@@ -147,9 +174,10 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
-    :param unsupported: DiffRepSAC's arguments that have no meaning here (``tau``, ``target_update_interval``,
-        ``psi_target_mode`` other than ``"online"``, ``psi_tau``, ``variant``, the UCB bonus, ...): a ``ValueError``
-        that names the argument and says why
+    :param diffrep_kwargs: The Diff-SR settings above (``feature_updates`` to ``exploration_epsilon``), keyword
+        arguments declared once by :class:`~sb3_diffrep.common.settings.DiffRepKwargs`. DiffRepSAC's arguments that
+        have no meaning here (``tau``, ``target_update_interval``, ``psi_target_mode`` other than ``"online"``,
+        ``psi_tau``, ``variant``, the UCB bonus, ...) raise a ``ValueError`` that names the argument and says why
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
@@ -182,17 +210,6 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
         use_sde: bool = False,
         sde_sample_freq: int = -1,
         use_sde_at_warmup: bool = False,
-        feature_updates: int | None = None,
-        representation_interval: int | None = None,
-        representation_lr: float | Schedule | None = None,
-        representation_pretrain_steps: int | None = None,
-        noise_schedule: str | None = None,
-        n_noise_levels: int | None = None,
-        noise_scale: float | None = None,
-        score_target: str | None = None,
-        reward_coef: float | None = None,
-        critic_trains_psi: bool | None = None,
-        exploration_epsilon: float | None = None,
         check_finite: bool = True,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -201,45 +218,10 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
-        **unsupported: Any,
+        **diffrep_kwargs: Unpack[DiffRepKwargs],
     ):
-        _refuse(unsupported)
-        user_policy_kwargs = dict(policy_kwargs or {})
-        if user_policy_kwargs.get("psi_target_mode", "online") != "online":
-            _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]})
-        settings, policy_kwargs = DiffRepSettings.resolve(
-            None,
-            dict(
-                feature_updates=feature_updates,
-                representation_interval=representation_interval,
-                representation_lr=representation_lr,
-                representation_pretrain_steps=representation_pretrain_steps,
-                noise_schedule=noise_schedule,
-                n_noise_levels=n_noise_levels,
-                noise_scale=noise_scale,
-                score_target=score_target,
-                reward_coef=reward_coef,
-                critic_trains_psi=critic_trains_psi,
-                exploration_epsilon=exploration_epsilon,
-                **FIXED_SETTINGS,
-            ),
-            user_policy_kwargs,
-        )
-        # The algorithm reads these two (ψ is always online; the critic step routes the critic loss's gradient to ψ).
-        del policy_kwargs["psi_target_mode"], policy_kwargs["critic_trains_psi"]
-        check_bool("critic_trains_psi", settings.critic_trains_psi)  # DiffRepSAC's policy checks it; this one has none
-        if isinstance(policy, str) and policy not in self.policy_aliases:
-            raise ValueError(
-                f"DiffRepCrossQ supports policy='MlpPolicy' only (as CrossQ; vector and discrete observations), got "
-                f"policy={policy!r}; for images or Dict observations use DiffRepSAC"
-            )
-        if env is not None:
-            # Make the env here (as SB3 would) to give a clear error for unsupported spaces.
-            env = maybe_make_env(env, verbose)
-            check_action_space(env.action_space, "DiffRepCrossQ")
-            check_observation_space(env.observation_space)
-        if isinstance(policy_delay, bool) or not isinstance(policy_delay, int | np.integer) or policy_delay < 1:
-            raise ValueError(f"policy_delay must be an int >= 1 (1: the actor updates at every step), got {policy_delay!r}")
+        settings, policy_kwargs = _resolve_settings(dict(diffrep_kwargs), policy_kwargs)
+        env = self._checked_env(policy, env, policy_delay, verbose)
         super().__init__(
             policy,
             env,
@@ -272,6 +254,21 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
         self._store_settings(settings, check_finite)
         if _init_setup_model:
             self._setup_model()
+
+    def _checked_env(self, policy: Any, env: GymEnv | str | None, policy_delay: Any, verbose: int) -> Any:
+        """:return: The env, made here (as SB3 would) to give clear errors for the policy, spaces and policy delay"""
+        if isinstance(policy, str) and policy not in self.policy_aliases:
+            raise ValueError(
+                f"DiffRepCrossQ supports policy='MlpPolicy' only (as CrossQ; vector and discrete observations), got "
+                f"policy={policy!r}; for images or Dict observations use DiffRepSAC"
+            )
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            check_action_space(env.action_space, "DiffRepCrossQ")
+            check_observation_space(env.observation_space)
+        if isinstance(policy_delay, bool) or not isinstance(policy_delay, int | np.integer) or policy_delay < 1:
+            raise ValueError(f"policy_delay must be an int >= 1 (1: the actor updates at every step), got {policy_delay!r}")
+        return env
 
     def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:
         """α of this step (before its temperature update, as in CrossQ), detached from log α."""

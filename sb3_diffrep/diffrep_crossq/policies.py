@@ -15,12 +15,14 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, get_actor_critic_arch
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
+from typing_extensions import Unpack
 
 from sb3_diffrep.common.diffusion_targets import DiffusionTarget
 from sb3_diffrep.common.policies import (
     DiffRepRepresentation,
     PsiCritic,
     PsiNetwork,
+    RepresentationOptions,
     RepresentationPolicyMixin,
 )
 from sb3_diffrep.common.rff import PreNormRFFHead
@@ -122,7 +124,9 @@ class DiffRepCrossQCritic(PsiCritic):
 class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
     """
     Policy class for DiffRepCrossQ: CrossQ's actor (with BatchRenorm), the Diff-SR representation and
-    batch-renormalised RFF Q heads on ψ (:class:`DiffRepCrossQCritic`).
+    batch-renormalised RFF Q heads on ψ (:class:`DiffRepCrossQCritic`). The representation options (``psi_dim``,
+    ``psi_net_arch``, ..., ``psi_input_embedding`` below, except ``critic_net_arch`` and ``reward_net_arch``) are
+    keyword arguments declared once, by :class:`~sb3_diffrep.common.policies.RepresentationOptions`.
 
     :param observation_space: Observation space (vector or discrete)
     :param action_space: Action space (a ``Box``)
@@ -200,22 +204,9 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
         share_features_extractor: bool = False,
         psi_batch_norm: bool = False,
         representation_optimizer_kwargs: dict[str, Any] | None = None,
-        psi_dim: int | None = None,
-        psi_net_arch: list[int] | None = None,
-        score_net_arch: list[int] | None = None,
         critic_net_arch: list[int] | None = None,
-        rff_dim: int | None = None,
-        rff_kind: str = "sin",
-        layer_norm: bool = False,
-        representation_activation_fn: type[nn.Module] = nn.ELU,
-        score_model: str = "energy",
-        noise_embedding: str = "alpha_bar",
-        noise_embedding_dim: int = 32,
-        reward_head: bool = False,
         reward_net_arch: list[int] | None = None,
-        stacked_frames: int = 1,
-        representation_lr: float | Schedule = 3e-4,
-        psi_input_embedding: int | None = None,
+        **representation_options: Unpack[RepresentationOptions],
     ):
         check_action_space(action_space, "DiffRepCrossQ")
         check_observation_space(observation_space)
@@ -238,23 +229,7 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
         )
         check_positive_int("policy_kwargs['n_critics']", n_critics)
         reward_net_arch = check_arch("policy_kwargs['reward_net_arch']", [256] if reward_net_arch is None else reward_net_arch)
-        self._set_representation_options(
-            psi_dim=psi_dim,
-            psi_net_arch=psi_net_arch,
-            score_net_arch=score_net_arch,
-            rff_dim=rff_dim,
-            rff_kind=rff_kind,
-            layer_norm=layer_norm,
-            representation_activation_fn=representation_activation_fn,
-            score_model=score_model,
-            noise_embedding=noise_embedding,
-            noise_embedding_dim=noise_embedding_dim,
-            reward_head=reward_head,
-            stacked_frames=stacked_frames,
-            representation_lr=representation_lr,
-            psi_input_embedding=psi_input_embedding,
-            reward_net_arch=reward_net_arch,
-        )
+        self._set_representation_options(reward_net_arch=reward_net_arch, **representation_options)
         self.diffusion_target_keys = None
         if representation_optimizer_kwargs is None:
             representation_optimizer_kwargs = dict(fused=True) if optimizer_class in (th.optim.Adam, th.optim.AdamW) else {}

@@ -11,9 +11,10 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, ReplayBufferSamples, Schedule
 from stable_baselines3.sac import SAC
+from typing_extensions import Unpack
 
 from sb3_diffrep.common.algorithm import StepInputs
-from sb3_diffrep.common.settings import DiffRepSettings
+from sb3_diffrep.common.settings import DiffRepKwargs, DiffRepSettings
 from sb3_diffrep.common.target_critic import TargetCriticAlgorithm
 from sb3_diffrep.common.validation import check_action_space
 from sb3_diffrep.diffrep_sac.policies import (
@@ -71,7 +72,10 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
     :param use_sde_at_warmup: Whether to use gSDE instead of uniform sampling during the warm up phase
     :param variant: ``None`` (library defaults), ``"neurips2024"`` or ``"spectral2025"``: a reference configuration
         of all Diff-SR settings below and of the network sizes (see :mod:`sb3_diffrep.common.variants`).
-        Arguments passed explicitly (not ``None``) override the variant.
+        Arguments passed explicitly (not ``None``) override the variant. The Diff-SR settings, ``feature_updates``
+        to ``temperature_loss`` (not ``encoder_tau``, ``ucb_regularization``, ``ucb_momentum``, ``ucb_update_interval``),
+        are keyword arguments declared once,
+        by :class:`~sb3_diffrep.common.settings.DiffRepKwargs` (``**diffrep_kwargs``)
     :param feature_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
         (int >= 0; 0 freezes ψ). Default 1 (2024 code: 4)
     :param representation_interval: Run the ``feature_updates`` representation updates only every this many gradient
@@ -162,27 +166,10 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
         sde_sample_freq: int = -1,
         use_sde_at_warmup: bool = False,
         variant: str | None = None,
-        feature_updates: int | None = None,
-        representation_interval: int | None = None,
-        representation_lr: float | Schedule | None = None,
-        representation_pretrain_steps: int | None = None,
-        noise_schedule: str | None = None,
-        n_noise_levels: int | None = None,
-        noise_scale: float | None = None,
-        score_target: str | None = None,
-        reward_coef: float | None = None,
-        ortho_coef: float | None = None,
-        psi_target_mode: str | None = None,
-        psi_tau: float | None = None,
         encoder_tau: float = 0.01,
-        critic_trains_psi: bool | None = None,
-        exploration_epsilon: float | None = None,
-        ucb_coef: float | None = None,
         ucb_regularization: float = 1.0,
         ucb_momentum: float = 0.01,
         ucb_update_interval: int = 10,
-        critic_loss_coef: float | None = None,
-        temperature_loss: str | None = None,
         check_finite: bool = True,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -191,30 +178,9 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **diffrep_kwargs: Unpack[DiffRepKwargs],
     ):
-        settings, policy_kwargs = DiffRepSettings.resolve(
-            variant,
-            dict(
-                feature_updates=feature_updates,
-                representation_interval=representation_interval,
-                representation_lr=representation_lr,
-                representation_pretrain_steps=representation_pretrain_steps,
-                noise_schedule=noise_schedule,
-                n_noise_levels=n_noise_levels,
-                noise_scale=noise_scale,
-                score_target=score_target,
-                reward_coef=reward_coef,
-                ortho_coef=ortho_coef,
-                psi_target_mode=psi_target_mode,
-                psi_tau=psi_tau,
-                critic_trains_psi=critic_trains_psi,
-                exploration_epsilon=exploration_epsilon,
-                ucb_coef=ucb_coef,
-                critic_loss_coef=critic_loss_coef,
-                temperature_loss=temperature_loss,
-            ),
-            policy_kwargs,
-        )
+        settings, policy_kwargs = DiffRepSettings.resolve(variant, dict(diffrep_kwargs), policy_kwargs)
         if env is not None:
             # Make the env here (as SB3 would) to give a clear error for unsupported action spaces.
             env = maybe_make_env(env, verbose)

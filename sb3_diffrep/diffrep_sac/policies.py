@@ -16,12 +16,14 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
+from typing_extensions import Unpack
 
 from sb3_diffrep.common.diffusion_targets import DiffusionTarget
 from sb3_diffrep.common.policies import (
     DiffRepCritic,
     DiffRepRepresentation,
     PsiNetwork,
+    RepresentationOptions,
     RepresentationPolicyMixin,
     TargetCriticPolicyMixin,
     default_optimizer_kwargs,
@@ -107,7 +109,9 @@ class DiffRepActor(Actor):
 
 class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc]
     """
-    Policy class for DiffRepSAC: SB3's SAC actor, the Diff-SR representation and the RFF critic.
+    Policy class for DiffRepSAC: SB3's SAC actor, the Diff-SR representation and the RFF critic. The representation
+    options (``psi_dim`` to ``psi_input_embedding`` below) are keyword arguments declared once, by
+    :class:`~sb3_diffrep.common.policies.RepresentationOptions` (``**representation_options``).
 
     :param observation_space: Observation space
     :param action_space: Action space (a ``Box``)
@@ -189,50 +193,21 @@ class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
         share_features_extractor: bool = False,
-        psi_dim: int | None = None,
-        psi_net_arch: list[int] | None = None,
-        score_net_arch: list[int] | None = None,
         critic_net_arch: list[int] | None = None,
-        rff_dim: int | None = None,
-        rff_kind: str = "sin",
-        layer_norm: bool = False,
-        representation_activation_fn: type[nn.Module] = nn.ELU,
-        score_model: str = "energy",
-        noise_embedding: str = "alpha_bar",
-        noise_embedding_dim: int = 32,
-        reward_head: bool = False,
         psi_target_mode: str = "online",
         critic_trains_psi: bool = False,
         diffusion_target_keys: list[str] | None = None,
-        stacked_frames: int = 1,
-        representation_lr: float | Schedule = 3e-4,
-        psi_input_embedding: int | None = None,
         actor_log_std_bounds: tuple[float, float] | None = None,
         actor_layer_norm: bool = False,
         actor_ortho_init: bool = False,
+        **representation_options: Unpack[RepresentationOptions],
     ):
         check_action_space(action_space)
         check_bool("policy_kwargs['share_features_extractor']", share_features_extractor)
         self._set_critic_options(
             net_arch, critic_net_arch, n_critics, psi_target_mode, critic_trains_psi, diffusion_target_keys
         )
-        self._set_representation_options(
-            psi_dim=psi_dim,
-            psi_net_arch=psi_net_arch,
-            score_net_arch=score_net_arch,
-            rff_dim=rff_dim,
-            rff_kind=rff_kind,
-            layer_norm=layer_norm,
-            representation_activation_fn=representation_activation_fn,
-            score_model=score_model,
-            noise_embedding=noise_embedding,
-            noise_embedding_dim=noise_embedding_dim,
-            reward_head=reward_head,
-            stacked_frames=stacked_frames,
-            representation_lr=representation_lr,
-            psi_input_embedding=psi_input_embedding,
-            reward_net_arch=self.critic_net_arch,
-        )
+        self._set_representation_options(reward_net_arch=self.critic_net_arch, **representation_options)
         self.actor_log_std_bounds = actor_log_std_bounds
         self.actor_layer_norm, self.actor_ortho_init = actor_layer_norm, actor_ortho_init
         optimizer_kwargs = default_optimizer_kwargs(optimizer_class, optimizer_kwargs)
