@@ -66,7 +66,7 @@ def model_class(path: Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """:return: The command's argument parser"""
+    """:return: The argument parser of the command"""
     parser = argparse.ArgumentParser(prog="python -m sb3_diffrep.diagnose", description=__doc__.strip().splitlines()[0])
     parser.add_argument("--model", type=Path, help="Saved DiffRepSAC, DiffRepCrossQ or DiffRepTD3 (.zip)")
     parser.add_argument(

@@ -6,7 +6,7 @@ Gymnasium ids for the paper's MBBL task variants that need more than a kwarg on 
   ``terminate_when_unhealthy=False`` for MBBL's non-ET ``gym_nostopslimhumanoid``.
 
 MBBL's ``gym_fant`` (27-dim Ant) is ``Ant-v5`` with ``include_cfrc_ext_in_observation=False``; the other MBBL
-tasks map onto v5 defaults (see the README). Rewards are Gymnasium's, not MBBL's, so returns are not numerically
+tasks map onto v5 defaults (see docs/guide/rl_zoo.md). Rewards are Gymnasium's, not MBBL's, so returns are not numerically
 comparable with the paper's Table 1.
 
 * ``<Task>-MaskedVel-v5`` (HalfCheetah, Hopper, Walker2d, Ant, Humanoid, Swimmer, InvertedPendulum): the state-based

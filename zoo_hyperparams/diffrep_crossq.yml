@@ -4,7 +4,7 @@
 # ...) go to the DiffRepCrossQ constructor; settings not listed take its defaults: CrossQ's (learning rate 1e-3,
 # Adam betas (0.5, 0.999), policy_delay 3, critic 1024x2, actor 256x2, BatchRenorm momentum 0.01) and DiffRepSAC's
 # library-default representation (energy score head, psi 256-d, one representation update at lr 3e-4, reward head
-# 0.1; README "Library defaults").
+# 0.1; docs/guide/method.md "Library defaults").
 # policy_kwargs net_arch sets the actor and the Q heads' widths after their RFF layer, as in CrossQ.
 #
 # Sources of the non-default values:

@@ -1,7 +1,7 @@
 # rl-baselines3-zoo hyperparameters for DiffRepSAC (sb3_diffrep), used by
 #   python -m sb3_diffrep.zoo train --algo diffrep_sac --env <ENV_ID>
 # when no -conf/--conf-file is given. Keys other than the zoo's own (n_timesteps, policy, normalize, env_kwargs,
-# ...) go to the DiffRepSAC constructor; settings not listed take the library defaults (README, "Reference configurations and defaults").
+# ...) go to the DiffRepSAC constructor; settings not listed take the library defaults (docs/guide/method.md, "Reference configurations and defaults").
 # policy_kwargs net_arch sets actor and critic heads as in SAC; the entries below that give only the actor's widths
 # pin critic_net_arch=[256] (the library default), with which their results were measured.
 #
@@ -16,7 +16,7 @@
 #           with them (about 6x slower per env step on a CPU, docs/perf-notes.md), and  critic_trains_psi:False  on
 #           the entries marked [bench] (an entry's value beats the variant's; with variant spectral2025, whose
 #           psi_target_mode 'ema' cannot be combined with it, the model refuses to build). Without it: the library
-#           defaults (energy score head, one representation update at lr 3e-4, reward head 0.1; README "Library
+#           defaults (energy score head, one representation update at lr 3e-4, reward head 0.1; docs/guide/method.md "Library
 #           defaults").
 #   [paper] the paper's protocol: 200K environment steps on the MBBL tasks (Table 1)
 #   [cpu]   a deviation for cost on CPUs, with the measurement in the comment

@@ -3,7 +3,7 @@
 # when no -conf/--conf-file is given. Keys other than the zoo's own (n_timesteps, policy, noise_type, env_kwargs,
 # ...) go to the DiffRepTD3 constructor; settings not listed take its defaults: SB3's TD3 (learning rate 1e-3,
 # policy_delay 2, target policy noise 0.2 clipped at 0.5) and DiffRepSAC's library-default representation (energy
-# score head, psi 256-d, one representation update at lr 3e-4, reward head 0.1; README "Library defaults").
+# score head, psi 256-d, one representation update at lr 3e-4, reward head 0.1; docs/guide/method.md "Library defaults").
 # policy_kwargs net_arch sets the actor and the Q heads' widths after their RFF layer, as in TD3; qf=[256] keeps
 # DiffRepSAC's Q heads (one hidden layer of 256 after the RFF layer).
 #

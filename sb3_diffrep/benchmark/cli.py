@@ -63,12 +63,12 @@ from sb3_diffrep.benchmark.scheduler import RunTask, run_tasks
 from sb3_diffrep.benchmark.summary import envs_on_record, summarize
 from sb3_diffrep.benchmark.throughput import throughput
 
-#: Budget of an env that is not in the profile, when ``--steps`` is not given.
-DEFAULT_STEPS = 100_000
+#: Budget of an env that is not in the profile, when --steps is not given.
+_DEFAULT_STEPS = 100_000
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """:return: The benchmark's command-line parser"""
+    """:return: The command-line parser of the benchmark"""
     # No abbreviations: `--seed 1` must not be read as `--seeds 1`.
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False
@@ -212,7 +212,7 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
     tasks = []
     for env_id in args.envs or list(profile.envs):
         for name, label in labels.items():
-            budget = profile.budget(name, env_id) if env_id in profile.envs else DEFAULT_STEPS
+            budget = profile.budget(name, env_id) if env_id in profile.envs else _DEFAULT_STEPS
             if budget is None:
                 continue
             for seed in seeds(args, profile):
@@ -235,7 +235,7 @@ def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Lab
 
 
 def seeds(args: argparse.Namespace, profile: Profile) -> list[int]:
-    """:return: ``--seed``'s seeds, else ``0 .. K-1`` with K from ``--seeds`` or the profile"""
+    """:return: the seeds of ``--seed``, else ``0 .. K-1`` with K from ``--seeds`` or the profile"""
     if args.seed:
         return list(dict.fromkeys(args.seed))
     return list(range(args.seeds if args.seeds is not None else profile.seeds))
@@ -243,7 +243,7 @@ def seeds(args: argparse.Namespace, profile: Profile) -> list[int]:
 
 def relabel(args: argparse.Namespace, profile: Profile, parser: argparse.ArgumentParser) -> None:
     """
-    ``--relabel FROM TO --envs ... --why ...``: move the runs of every env
+    ``--relabel FROM TO`` (with ``--envs`` and ``--why``): move the runs of every env
     (:func:`~sb3_diffrep.benchmark.relabel.relabel_runs`: all or none), then rewrite ``summary.md`` with every env on
     record.
 

@@ -145,8 +145,10 @@ class DaskExecutor:
         self.jobs, self.threads, self.scheduler = jobs, threads, scheduler
 
     def connect(self) -> tuple[Any, Any]:
-        """:return: ``(client, cluster)``: a ``distributed.Client`` and the ``LocalCluster`` it started (``None`` with a
-        ``scheduler``)"""
+        """
+        :return: ``(client, cluster)``: a ``distributed.Client`` and the ``LocalCluster`` it started (``None`` with a
+            ``scheduler``)
+        """
         try:
             from distributed import Client, LocalCluster
         except ImportError as error:

@@ -316,7 +316,7 @@ PROFILES: dict[str, Profile] = {
             "ppo_lstm": dict.fromkeys(POMDP_ENVS, 200_000),
         },
     ),
-    # The paper's protocol on the Gymnasium v5 versions of its MBBL tasks (README, "With the RL zoo"), DiffRepSAC with
+    # The paper's protocol on the Gymnasium v5 versions of its MBBL tasks (docs/guide/rl_zoo.md), DiffRepSAC with
     # the reference code's SAC loop and ψ out of the critic's gradient (the paper's runs).
     "paper": Profile(
         envs={

@@ -92,8 +92,10 @@ def recorded_settings(info: dict[str, Any], path: Path | str = "seed<k>.json") -
 
 
 def settings_with_steps(settings: dict[str, str], steps: int | str) -> dict[str, str]:
-    """:return: A run's settings (:func:`describe_settings`) and its env steps under ``"steps"``: the form in which
-    recorded and current settings are compared (:func:`recorded_differences`)"""
+    """
+    :return: A run's settings (:func:`describe_settings`) and its env steps under ``"steps"``: the form in which
+        recorded and current settings are compared (:func:`recorded_differences`)
+    """
     return {**settings, "steps": str(steps)}
 
 

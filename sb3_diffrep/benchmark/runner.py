@@ -115,8 +115,10 @@ def run_settings(label: Label, env_id: str, seed: int, steps: int, overrides: di
 
 
 def run_lock_path(csv_path: Path, checkpoint_dir: Path | None) -> Path:
-    """:return: The lock file a run holds: ``<checkpoint_dir>.lock`` (with the checkpoints, out of the results), else
-    ``<csv>.lock``"""
+    """
+    :return: The lock file a run holds: ``<checkpoint_dir>.lock`` (with the checkpoints, out of the results), else
+        ``<csv>.lock``
+    """
     return checkpoint_dir.with_suffix(".lock") if checkpoint_dir is not None else csv_path.with_suffix(".lock")
 
 

@@ -29,8 +29,8 @@ from sb3_diffrep.common.sampling import INITS, SAMPLERS, ScoreFn, sample, sampli
 
 
 class DiffRepModel(Protocol):
-    """What sampling reads of a Diff-SR model (``DiffRepSAC``, ``DiffRepCrossQ``: :class:`~sb3_diffrep.common.algorithm.
-    DiffRepAlgorithm`)."""
+    """What sampling reads of a Diff-SR model (``DiffRepSAC``, ``DiffRepCrossQ``, ``DiffRepTD3``: a
+    :class:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm`)."""
 
     representation: Any  # ψ and the score head (DiffRepRepresentation)
     policy: Any  # its diffusion_target, scale_action, set_training_mode

@@ -1,7 +1,7 @@
 """
 Named configurations of the Diff-SR settings (``DiffRepSAC(..., variant=NAME)``), and their library defaults.
 
-The two public Diff-SR code bases disagree on most representation settings (see the README, "Reference
+The two public Diff-SR code bases disagree on most representation settings (see docs/guide/method.md, "Reference
 configurations"). Each is available as one argument, ``DiffRepSAC(..., variant=NAME)``. Anything the user passes
 beats the variant: an explicit argument (``DiffRepSAC(..., variant="neurips2024", feature_updates=1)``), a
 ``policy_kwargs`` entry, and ``policy_kwargs["net_arch"]`` (which sets the critic heads as in SAC).
@@ -117,7 +117,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 #: Diff-SR arguments of ``DiffRepSAC`` and their library defaults (``variant=None``): the 2024 MuJoCo
-#: configuration with five changes, each chosen by measurement (README, "Library defaults"): one representation
+#: configuration with five changes, each chosen by measurement (docs/guide/method.md, "Library defaults"): one representation
 #: update per step at lr 3e-4 (instead of 4 at 3e-3) and the 2025 code's reward head (0.1), on Pendulum-v1; no
 #: ε-greedy; SB3's SAC losses (½ Σ MSE critic loss, log-α temperature loss) and SB3's actor. The policy's defaults
 #: add the sixth change, the energy score head (``score_model="energy"``: 2× cheaper per gradient step on

@@ -1,0 +1,55 @@
+"""Sphinx configuration of the sb3-diffrep documentation (``python -m sphinx -W -b html docs docs/_build/html``)."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+sys.path.insert(0, os.path.abspath(".."))
+
+import sb3_diffrep  # noqa: E402
+
+project = "sb3-diffrep"
+author = "sb3-diffrep contributors"
+copyright = "2026, sb3-diffrep contributors"
+release = version = sb3_diffrep.__version__
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.intersphinx",
+    "sphinx.ext.mathjax",
+    "sphinx.ext.viewcode",
+    "myst_parser",
+]
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+root_doc = "index"
+# The benchmark results (CSV, JSON, the generated summaries) are data, not pages; the README links into the site.
+exclude_patterns = ["_build", "results/**", "**/summary.md"]
+
+html_theme = "sphinx_rtd_theme"
+html_title = "sb3-diffrep"
+html_static_path: list[str] = []
+
+autodoc_member_order = "bysource"
+autodoc_typehints = "description"
+# Each object is documented in the module that defines it (not again where a package re-exports it).
+autodoc_default_options = {"members": True, "show-inheritance": True, "ignore-module-all": True}
+autosummary_generate = True
+autosummary_imported_members = False
+
+# The projects our API builds on; their names in signatures and docstrings link to their documentation. Offline
+# builds (CI here reaches PyPI only; the tests build with SB3_DIFFREP_DOCS_OFFLINE=1) leave the inventories out.
+intersphinx_mapping = {} if os.environ.get("SB3_DIFFREP_DOCS_OFFLINE") else {
+    "python": ("https://docs.python.org/3", None),
+    "stable_baselines3": ("https://stable-baselines3.readthedocs.io/en/master/", None),
+    "sb3_contrib": ("https://sb3-contrib.readthedocs.io/en/master/", None),
+    "gymnasium": ("https://gymnasium.farama.org/", None),
+    "torch": ("https://docs.pytorch.org/docs/stable/", None),
+}
+intersphinx_timeout = 5
+# Links of the markdown pages to files outside the site (the results' CSVs, scripts) are not cross-references.
+suppress_warnings = ["myst.xref_missing", "myst.header"]
+
+myst_enable_extensions = ["dollarmath"]
+myst_heading_anchors = 3
