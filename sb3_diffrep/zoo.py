@@ -6,7 +6,8 @@ and the default hyperparameter file is looked up inside the rl_zoo3 package. Thi
 DiffRepCrossQ and DiffRepTD3 in the zoo's tables (the mechanism the zoo documents for SBX), points ``train`` at our shipped
 ``zoo_hyperparams/<algo>.yml`` when no ``-conf/--conf-file`` is given, then hands over to the zoo
 unchanged. Every zoo flag passes through, and the stock algorithms (sac, tqc, crossq, ...) work the same way.
-Hyperparameter optimisation (``-optimize``) has a sampler for ``diffrep_sac`` only (rl_zoo3 has none for CrossQ).
+Hyperparameter optimisation (``-optimize``) has samplers for ``diffrep_sac`` and ``diffrep_td3`` (rl_zoo3's SAC and TD3
+search spaces plus the Diff-SR settings); none for ``diffrep_crossq`` (rl_zoo3 has none for CrossQ).
 
 Usage::
 
@@ -34,7 +35,13 @@ import rl_zoo3.callbacks
 import rl_zoo3.enjoy
 import rl_zoo3.train
 from rl_zoo3.exp_manager import ExperimentManager
-from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER, convert_offpolicy_params, sample_sac_params
+from rl_zoo3.hyperparams_opt import (
+    HYPERPARAMS_CONVERTER,
+    HYPERPARAMS_SAMPLER,
+    convert_offpolicy_params,
+    sample_sac_params,
+    sample_td3_params,
+)
 
 from sb3_diffrep.envs import register_robotics_envs  # importing it registers SlimHumanoid-v5 and the POMDP ids
 from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES
@@ -80,16 +87,32 @@ def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
     """
     sac_params = {key: value for key, value in params.items() if key not in DIFFREP_TRIAL_PARAMS}
     hyperparams = convert_offpolicy_params(sac_params)
-    if "feature_updates" in params:
-        hyperparams["feature_updates"] = params["feature_updates"]
-    if "representation_lr" in params:
-        hyperparams["representation_lr"] = params["representation_lr"]
-    if "noise_schedule" in params:
-        hyperparams["noise_schedule"] = params["noise_schedule"]
-        hyperparams["n_noise_levels"] = 1000 if params["noise_schedule"] in ("beta_cdf", "linear") else 50
-    if "psi_dim_pow" in params:
-        hyperparams["policy_kwargs"]["psi_dim"] = 2 ** params["psi_dim_pow"]
+    settings, policy_kwargs = _diffrep_settings(params)
+    hyperparams.update(settings)
+    hyperparams["policy_kwargs"].update(policy_kwargs)
     return hyperparams
+
+
+def _suggest_diffrep_settings(trial: optuna.Trial) -> None:
+    """Suggest the Diff-SR part of the search space (:data:`DIFFREP_TRIAL_PARAMS`)."""
+    trial.suggest_int("psi_dim_pow", 5, 9)  # psi_dim 32 .. 512
+    trial.suggest_int("feature_updates", 1, 4)
+    trial.suggest_float("representation_lr", 1e-4, 1e-2, log=True)
+    trial.suggest_categorical("noise_schedule", list(NOISE_SCHEDULES))
+
+
+def _diffrep_settings(params: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """
+    :param params: ``trial.params``
+    :return: The Diff-SR constructor arguments and ``policy_kwargs`` entries of the trial's parameters: ``feature_updates``,
+        ``representation_lr``, ``noise_schedule`` (with its reference level count) and ``psi_dim``
+    """
+    settings: dict[str, Any] = {key: params[key] for key in ("feature_updates", "representation_lr") if key in params}
+    if "noise_schedule" in params:
+        settings["noise_schedule"] = params["noise_schedule"]
+        settings["n_noise_levels"] = 1000 if params["noise_schedule"] in ("beta_cdf", "linear") else 50
+    policy_kwargs = {"psi_dim": 2 ** params["psi_dim_pow"]} if "psi_dim_pow" in params else {}
+    return settings, policy_kwargs
 
 
 def sample_diffrep_sac_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -104,16 +127,32 @@ def sample_diffrep_sac_params(trial: optuna.Trial, n_actions: int, n_envs: int, 
     :return: Constructor keyword arguments
     """
     sac_hyperparams = sample_sac_params(trial, n_actions, n_envs, additional_args)  # suggests SAC's parameters
-    trial.suggest_int("psi_dim_pow", 5, 9)  # psi_dim 32 .. 512
-    trial.suggest_int("feature_updates", 1, 4)
-    trial.suggest_float("representation_lr", 1e-4, 1e-2, log=True)
-    trial.suggest_categorical("noise_schedule", list(NOISE_SCHEDULES))
+    _suggest_diffrep_settings(trial)
     hyperparams = convert_diffrep_sac_params(trial.params)
     for key in ("n_sampled_goal", "goal_selection_strategy"):  # HER's, already in replay_buffer_kwargs
         hyperparams.pop(key, None)
     if "replay_buffer_kwargs" in sac_hyperparams:
         hyperparams["replay_buffer_kwargs"] = sac_hyperparams["replay_buffer_kwargs"]
     hyperparams["policy_kwargs"] = {**(_yaml_policy_kwargs.get() or {}), **hyperparams["policy_kwargs"]}
+    return hyperparams
+
+
+def sample_diffrep_td3_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Optuna sampler for DiffRepTD3: the zoo's TD3 search space (its exploration noise included) plus the Diff-SR
+    settings of :func:`sample_diffrep_sac_params`, with the YAML entry's ``policy_kwargs`` kept under the sampled ones.
+
+    :param trial: The optuna trial
+    :param n_actions: Action dimension
+    :param n_envs: Number of envs
+    :param additional_args: The zoo's extra sampler arguments
+    :return: Constructor keyword arguments
+    """
+    hyperparams = sample_td3_params(trial, n_actions, n_envs, additional_args)
+    _suggest_diffrep_settings(trial)
+    settings, policy_kwargs = _diffrep_settings(trial.params)
+    hyperparams.update(settings)
+    hyperparams["policy_kwargs"] = {**(_yaml_policy_kwargs.get() or {}), **hyperparams["policy_kwargs"], **policy_kwargs}
     return hyperparams
 
 
@@ -208,7 +247,7 @@ class DiffRepExperimentManager(ExperimentManager):
     """
 
     def objective(self, trial: optuna.Trial) -> float:
-        if self.algo == ALGO_NAME:
+        if self.algo in HYPERPARAMS_SAMPLER and self.algo in ALGORITHMS:  # our samplers merge the YAML's policy_kwargs
             _yaml_policy_kwargs.set(dict(self._hyperparams.get("policy_kwargs") or {}))
         trial.set_user_attr("worker_host", os.uname().nodename)
         trial.set_user_attr("worker_pid", os.getpid())
@@ -238,6 +277,8 @@ def register() -> None:
     rl_zoo3.ALGOS.update(ALGORITHMS)
     HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_diffrep_sac_params
     HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_diffrep_sac_params  # type: ignore[assignment]
+    HYPERPARAMS_SAMPLER["diffrep_td3"] = sample_diffrep_td3_params
+    HYPERPARAMS_CONVERTER["diffrep_td3"] = convert_diffrep_sac_params  # type: ignore[assignment]  # the same parameters
     rl_zoo3.train.ExperimentManager = DiffRepExperimentManager  # type: ignore[misc]
 
 

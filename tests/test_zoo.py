@@ -16,6 +16,7 @@ from sb3_diffrep.zoo import (
     convert_diffrep_sac_params,
     main,
     sample_diffrep_sac_params,
+    sample_diffrep_td3_params,
     shipped_config_path,
     with_default_config,
 )
@@ -97,6 +98,34 @@ def test_sampler_merges_yaml_policy_kwargs():
     converted = convert_diffrep_sac_params(trial.params)
     assert converted["feature_updates"] == params["feature_updates"]
     DiffRepSAC("MlpPolicy", "Pendulum-v1", **{k: v for k, v in params.items() if k != "policy_kwargs"})
+
+
+def test_td3_sampler_adds_the_diffrep_settings_to_td3s_search_space():
+    from sb3_diffrep.zoo import _yaml_policy_kwargs
+
+    _yaml_policy_kwargs.set({"psi_net_arch": [7], "critic_net_arch": [16]})
+    trial = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1)).ask()
+    params = sample_diffrep_td3_params(trial, 1, 1, {"using_her_replay_buffer": False, "her_kwargs": {}})
+    assert {"one_minus_gamma", "noise_type", "psi_dim_pow", "feature_updates", "noise_schedule"} <= trial.params.keys()
+    assert (
+        params["policy_kwargs"]["psi_net_arch"] == [7]
+        and params["policy_kwargs"]["psi_dim"] == 2 ** trial.params["psi_dim_pow"]
+    )
+    assert "noise_type" not in params and params["feature_updates"] == trial.params["feature_updates"]
+    model = DiffRepTD3(
+        "MlpPolicy", "Pendulum-v1", learning_starts=20, **{k: v for k, v in params.items() if k != "learning_starts"}
+    )
+    model.learn(40)
+    assert model.policy.psi_dim == params["policy_kwargs"]["psi_dim"]
+
+
+def test_optimize_diffrep_td3(in_tmp):
+    main(
+        ["train", "--algo", "diffrep_td3", "--env", "Pendulum-v1", "-f", "logs", "--seed", "0", "-n", "150", "-optimize",
+         "--n-trials", "1", "--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots", "--sampler", "random",
+         "--pruner", "none", *TINY_PARAMS]
+    )  # fmt: skip
+    assert list((in_tmp / "logs" / "diffrep_td3").rglob("report_*.csv"))
 
 
 def test_two_workers_share_a_journal_storage(in_tmp):
