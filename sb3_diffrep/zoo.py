@@ -156,6 +156,22 @@ def sample_diffrep_td3_params(trial: optuna.Trial, n_actions: int, n_envs: int, 
     return hyperparams
 
 
+def convert_diffrep_td3_params(params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Turn a DiffRepTD3 trial's raw parameters into the hyperparameters ``--trial-id`` applies: those of
+    :func:`convert_diffrep_sac_params`, with TD3's exploration noise as the zoo's ``noise_type`` / ``noise_std`` keys
+    (which the zoo turns into ``action_noise``), or none of them when the trial sampled no noise.
+
+    :param params: ``trial.params``
+    :return: Hyperparameters, as a YAML entry gives them
+    """
+    hyperparams = convert_diffrep_sac_params(params)
+    if hyperparams.get("noise_type") is None:
+        hyperparams.pop("noise_type", None)
+        hyperparams.pop("noise_std", None)
+    return hyperparams
+
+
 class ParallelTrainCallback(rl_zoo3.callbacks.ParallelTrainCallback):
     """
     rl_zoo3's ``ParallelTrainCallback`` (gradient steps in a second thread while the first collects) for any SB3
@@ -213,6 +229,11 @@ def heartbeat_storage(storage: Any) -> Any:
         if not text.isdigit() or (int(text) == 0 and name != "SB3_DIFFREP_OPTUNA_RETRIES"):
             raise ValueError(f"{name} must be a whole number of seconds > 0 (retries: >= 0), got {text!r}")
         values[name] = int(text)
+    if values["SB3_DIFFREP_OPTUNA_GRACE"] <= values["SB3_DIFFREP_OPTUNA_HEARTBEAT"]:
+        raise ValueError(
+            f"SB3_DIFFREP_OPTUNA_GRACE ({values['SB3_DIFFREP_OPTUNA_GRACE']} s) must be longer than "
+            f"SB3_DIFFREP_OPTUNA_HEARTBEAT ({values['SB3_DIFFREP_OPTUNA_HEARTBEAT']} s): a live trial would be failed"
+        )
     return optuna.storages.RDBStorage(
         storage,
         heartbeat_interval=values["SB3_DIFFREP_OPTUNA_HEARTBEAT"],
@@ -227,7 +248,12 @@ def _study_storage_with_heartbeat() -> Iterator[None]:
     create_study = optuna.create_study
 
     def create(*args: Any, storage: Any = None, **kwargs: Any) -> optuna.Study:
-        return create_study(*args, storage=heartbeat_storage(storage), **kwargs)
+        beating = heartbeat_storage(storage)
+        study = create_study(*args, storage=beating, **kwargs)
+        if beating is not storage:  # a database storage with a heartbeat
+            # Before the zoo counts the study's trials: a dead worker's trial is not counted as running.
+            optuna.storages.fail_stale_trials(study)
+        return study
 
     optuna.create_study = create  # type: ignore[assignment]
     try:
@@ -278,7 +304,7 @@ def register() -> None:
     HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_diffrep_sac_params
     HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_diffrep_sac_params  # type: ignore[assignment]
     HYPERPARAMS_SAMPLER["diffrep_td3"] = sample_diffrep_td3_params
-    HYPERPARAMS_CONVERTER["diffrep_td3"] = convert_diffrep_sac_params  # type: ignore[assignment]  # the same parameters
+    HYPERPARAMS_CONVERTER["diffrep_td3"] = convert_diffrep_td3_params  # type: ignore[assignment]
     rl_zoo3.train.ExperimentManager = DiffRepExperimentManager  # type: ignore[misc]
 
 

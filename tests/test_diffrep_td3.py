@@ -104,6 +104,7 @@ def test_spectral2025_variant_reads_the_polyak_copy_and_normalises_the_actor(tmp
     )  # fmt: skip
     assert model.psi_target_mode == "ema" and model.critic.psi is model.psi_target is model.critic_target.psi
     assert any(isinstance(module, th.nn.LayerNorm) for module in model.actor.mu)
+    assert model.critic_loss_coef == 1.0  # TD3's Σ_k MSE: the algorithm's convention, which no variant changes
     psi_target = _params(model.psi_target)
     model.learn(100)
     assert not _same(psi_target, model.psi_target)  # ψ̄ follows ψ (Polyak, psi_tau)
@@ -111,6 +112,10 @@ def test_spectral2025_variant_reads_the_polyak_copy_and_normalises_the_actor(tmp
     loaded = DiffRepTD3.load(tmp_path / "model.zip")
     assert loaded.psi_target_mode == "ema" and loaded.policy.actor_layer_norm
     assert all(th.equal(a, b) for a, b in zip(model.psi_target.parameters(), loaded.psi_target.parameters(), strict=True))
+    model.policy.save(tmp_path / "policy.zip")  # the policy alone rebuilds the LayerNorm actor from its parameters
+    policy = DiffRepTD3Policy.load(tmp_path / "policy.zip")
+    obs = np.zeros((1, 3), np.float32)
+    np.testing.assert_array_equal(policy.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
 def test_multi_env_vec_normalize_and_seeding():

@@ -119,6 +119,30 @@ def test_td3_sampler_adds_the_diffrep_settings_to_td3s_search_space():
     assert model.policy.psi_dim == params["policy_kwargs"]["psi_dim"]
 
 
+def test_td3_trial_conversion_keeps_the_zoo_noise_keys_or_none():
+    from sb3_diffrep.zoo import convert_diffrep_td3_params
+
+    base = dict(one_minus_gamma=0.01, batch_size_pow=5, learning_rate=1e-3, train_freq=1, tau=0.005, net_arch="small")
+    diffrep = dict(psi_dim_pow=5, feature_updates=2, representation_lr=1e-3, noise_schedule="vp")
+    noisy = convert_diffrep_td3_params({**base, **diffrep, "noise_type": "normal", "noise_std": 0.1})
+    assert (noisy["noise_type"], noisy["noise_std"]) == ("normal", 0.1) and noisy["n_noise_levels"] == 50
+    quiet = convert_diffrep_td3_params({**base, **diffrep, "noise_type": None, "noise_std": 0.3})
+    assert "noise_type" not in quiet and "noise_std" not in quiet and quiet["policy_kwargs"]["psi_dim"] == 32
+
+
+def test_heartbeat_settings_are_checked(monkeypatch):
+    from sb3_diffrep.zoo import heartbeat_storage
+
+    assert heartbeat_storage("logs/study.log") == "logs/study.log" and heartbeat_storage(None) is None
+    monkeypatch.setenv("SB3_DIFFREP_OPTUNA_HEARTBEAT", "10")
+    monkeypatch.setenv("SB3_DIFFREP_OPTUNA_GRACE", "5")
+    with pytest.raises(ValueError, match=r"GRACE \(5 s\) must be longer than SB3_DIFFREP_OPTUNA_HEARTBEAT \(10 s\)"):
+        heartbeat_storage("sqlite:///study.db")
+    monkeypatch.setenv("SB3_DIFFREP_OPTUNA_GRACE", "soon")
+    with pytest.raises(ValueError, match="SB3_DIFFREP_OPTUNA_GRACE must be a whole number"):
+        heartbeat_storage("sqlite:///study.db")
+
+
 def test_optimize_diffrep_td3(in_tmp):
     main(
         ["train", "--algo", "diffrep_td3", "--env", "Pendulum-v1", "-f", "logs", "--seed", "0", "-n", "150", "-optimize",

@@ -25,7 +25,8 @@ import multiprocessing
 import os
 import signal
 import traceback
-from collections.abc import Iterator
+import uuid
+from collections.abc import Generator, Iterator
 from concurrent.futures.process import BrokenProcessPool
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -108,26 +109,57 @@ class ProcessPoolExecutor:
         attempts = dict.fromkeys(range(len(tasks)), 0)
         pending = list(range(len(tasks)))
         while pending:
-            lost: list[int] = []
-            with concurrent.futures.ProcessPoolExecutor(
-                max_workers=self.jobs,
-                mp_context=multiprocessing.get_context("spawn"),  # no fork of a process that holds torch's threads
-                initializer=_init_pool_worker,
-                initargs=(os.getpid(),),
-                max_tasks_per_child=1,
-            ) as pool:
-                futures = {pool.submit(execute, tasks[i], self.threads): i for i in pending}
-                for future in concurrent.futures.as_completed(futures):
-                    i = futures[future]
+            pending = yield from self._round(tasks, pending, attempts)
+
+    def _round(
+        self, tasks: list[RunTask], pending: list[int], attempts: dict[int, int]
+    ) -> Generator[tuple[RunTask, Outcome], None, list[int]]:
+        """
+        Run ``pending`` in one pool until it ends or breaks.
+
+        :return: The runs lost with a dead worker, to try again: those that had started are charged a try (a run that
+            kills its worker every time uses up its own tries, not the others'); runs still queued are not
+        """
+        pool = concurrent.futures.ProcessPoolExecutor(
+            max_workers=self.jobs,
+            mp_context=multiprocessing.get_context("spawn"),  # no fork of a process that holds torch's threads
+            initializer=_init_pool_worker,
+            initargs=(os.getpid(),),
+            max_tasks_per_child=1,
+        )
+        finished = False
+        try:
+            futures = {pool.submit(execute, tasks[i], self.threads): i for i in pending}
+            started: set[int] = set()
+            broken: list[int] = []
+            waiting = set(futures)
+            while waiting:
+                done, waiting = concurrent.futures.wait(waiting, timeout=1.0, return_when=concurrent.futures.FIRST_COMPLETED)
+                started |= {futures[future] for future in waiting if future.running()}
+                for future in done:
                     try:
-                        yield tasks[i], future.result()
+                        outcome = future.result()
                     except BrokenProcessPool:  # a worker died: every run still in the pool is lost with it
-                        attempts[i] += 1
-                        if attempts[i] > self.max_retries:
-                            yield tasks[i], ("error", f"its worker process died ({attempts[i]} tries)")
-                        else:
-                            lost.append(i)
-            pending = lost
+                        broken.append(futures[future])
+                        continue
+                    yield tasks[futures[future]], outcome
+            finished = True
+        finally:
+            if finished:
+                pool.shutdown(wait=True)
+            else:  # interrupted (Ctrl-C, the consumer stopped): start no further run, stop the running ones
+                for process in list((pool._processes or {}).values()):
+                    process.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)
+        charged = [i for i in broken if i in started] or broken  # none seen running (it died at once): charge all
+        lost = []
+        for i in sorted(broken):
+            attempts[i] += i in charged
+            if attempts[i] > self.max_retries:
+                yield tasks[i], ("error", f"its worker process died ({attempts[i]} tries)")
+            else:
+                lost.append(i)
+        return lost
 
 
 class DaskExecutor:
@@ -166,11 +198,12 @@ class DaskExecutor:
         from distributed import as_completed
 
         client, cluster = self.connect()
+        # Keys unique to this command: a scheduler merges tasks of equal keys (two campaigns sharing a cluster).
+        campaign = uuid.uuid4().hex[:12]
         try:
-            # pure=False: a run writes files, equal arguments must not be merged into one task.
             futures = {
                 client.submit(
-                    execute, task, self.threads, pure=False, key=f"run-{i}-{task.env_id}-{task.name}-{task.seed}"
+                    execute, task, self.threads, key=f"run-{campaign}-{i}-{task.env_id}-{task.name}-{task.seed}"
                 ): task
                 for i, task in enumerate(tasks)
             }

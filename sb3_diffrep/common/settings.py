@@ -120,15 +120,16 @@ class DiffRepSettings:
     ) -> tuple[DiffRepSettings, dict[str, Any]]:
         """
         Merge, for every setting, the first of: the explicit argument (not ``None``), the ``policy_kwargs`` entry
-        (for the settings the policy shares, :data:`POLICY_SETTINGS`), the variant's value, the algorithm's default,
-        the library default. ``policy_kwargs`` are merged over the variant's network settings in the same way (see
+        (for the settings the policy shares, :data:`POLICY_SETTINGS`), the algorithm's own default (a convention of its
+        base algorithm, e.g. TD3's critic loss scale 1, which no variant changes), the variant's value, the library
+        default. ``policy_kwargs`` are merged over the variant's network settings in the same way (see
         :func:`resolve_policy_kwargs`), and receive the shared settings.
 
         :param variant: ``None`` (library defaults) or a key of :data:`~sb3_diffrep.common.variants.VARIANTS`
         :param explicit: Diff-SR arguments as passed to the algorithm (``None``: not set)
         :param policy_kwargs: ``policy_kwargs`` as passed
         :param algorithm: The algorithm's name, for error messages
-        :param defaults: The algorithm's own defaults over the library's (e.g. TD3's critic loss scale 1)
+        :param defaults: The algorithm's own defaults, over the variant's and the library's values
         :return: ``(settings, policy_kwargs)``, fully resolved
         :raises TypeError: For an argument that is not a Diff-SR setting
         """
@@ -139,7 +140,7 @@ class DiffRepSettings:
             raise ValueError(f"Unknown variant {variant!r}: expected None or one of {list(VARIANTS)}")
         preset = VARIANTS[variant] if variant is not None else {"algorithm": {}, "policy": {}}
         user_policy_kwargs = dict(policy_kwargs or {})
-        values = {**LIBRARY_DEFAULTS, **(defaults or {}), **preset["algorithm"]}
+        values = {**LIBRARY_DEFAULTS, **preset["algorithm"], **(defaults or {})}
         for name in POLICY_SETTINGS:
             if name in user_policy_kwargs:
                 given = explicit.get(name)

@@ -135,7 +135,9 @@ class DiffRepTD3(TargetCriticAlgorithm, TD3):  # type: ignore[misc]  # critic: D
         """Every ``policy_delay``-th gradient step of the run (TD3's count: its ``_n_updates`` after the increment)."""
         return (step + 1) % self.policy_delay == 0
 
-    _targets_due = _actor_due  # TD3 updates the targets with the actor
+    def _targets_due(self, step: int) -> bool:
+        """With the actor (TD3)."""
+        return self._actor_due(step)
 
     def _actor_step(self, observations: PyTorchObs, inputs: StepInputs, logs: dict[str, list[float]], step: int) -> None:
         """``J(μ) = −E[Q_1(s, μ(s))]`` through ψ, frozen with the heads for this backward pass (only the actor steps)."""

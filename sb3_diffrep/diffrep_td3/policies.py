@@ -103,6 +103,7 @@ class DiffRepTD3Policy(TargetCriticPolicyMixin, TD3Policy):  # type: ignore[misc
         return {
             **super()._get_constructor_parameters(),
             "normalize_images": self.normalize_images,
+            "actor_layer_norm": self.actor_layer_norm,
             **self._critic_constructor_parameters(),
         }
 
