@@ -45,6 +45,7 @@ from rl_zoo3.hyperparams_opt import (
 
 from sb3_diffrep.envs import register_robotics_envs  # importing it registers SlimHumanoid-v5 and the POMDP ids
 from sb3_diffrep.common.noise_schedules import NOISE_SCHEDULES
+from sb3_diffrep.common.settings import upgrade_setting_names
 from sb3_diffrep.registry import DIFFREP_ALGORITHMS as ALGORITHMS
 
 ALGO_NAME = "diffrep_sac"
@@ -68,7 +69,7 @@ def shipped_config_path(algo: str = ALGO_NAME) -> Path:
 
 
 #: Names of the Diff-SR parameters the sampler adds to SAC's (as stored in the optuna trial).
-DIFFREP_TRIAL_PARAMS = ("psi_dim_pow", "feature_updates", "representation_lr", "noise_schedule")
+DIFFREP_TRIAL_PARAMS = ("psi_dim_pow", "representation_updates", "representation_lr", "noise_schedule")
 
 # policy_kwargs of the YAML entry being tuned, set by DiffRepExperimentManager.objective for the sampler of the
 # same trial (a context variable: optuna's --n-jobs threads each run their own objective).
@@ -79,7 +80,7 @@ def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
     """
     Turn an optuna trial's raw parameters into DiffRepSAC keyword arguments (also used by ``--trial-id``).
 
-    The SAC part is converted by the zoo's ``convert_offpolicy_params``; the Diff-SR part sets ``feature_updates``,
+    The SAC part is converted by the zoo's ``convert_offpolicy_params``; the Diff-SR part sets ``representation_updates``,
     ``representation_lr``, ``noise_schedule`` (with its reference level count) and ``policy_kwargs["psi_dim"]``.
 
     :param params: ``trial.params``
@@ -96,7 +97,7 @@ def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
 def _suggest_diffrep_settings(trial: optuna.Trial) -> None:
     """Suggest the Diff-SR part of the search space (:data:`DIFFREP_TRIAL_PARAMS`)."""
     trial.suggest_int("psi_dim_pow", 5, 9)  # psi_dim 32 .. 512
-    trial.suggest_int("feature_updates", 1, 4)
+    trial.suggest_int("representation_updates", 1, 4)
     trial.suggest_float("representation_lr", 1e-4, 1e-2, log=True)
     trial.suggest_categorical("noise_schedule", list(NOISE_SCHEDULES))
 
@@ -104,10 +105,11 @@ def _suggest_diffrep_settings(trial: optuna.Trial) -> None:
 def _diffrep_settings(params: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """
     :param params: ``trial.params``
-    :return: The Diff-SR constructor arguments and ``policy_kwargs`` entries of the trial's parameters: ``feature_updates``,
-        ``representation_lr``, ``noise_schedule`` (with its reference level count) and ``psi_dim``
+    :return: The Diff-SR constructor arguments and ``policy_kwargs`` entries of the trial's parameters:
+        ``representation_updates``, ``representation_lr``, ``noise_schedule`` (with its reference level count) and ``psi_dim``
     """
-    settings: dict[str, Any] = {key: params[key] for key in ("feature_updates", "representation_lr") if key in params}
+    params = upgrade_setting_names(params, warn=False)  # a study made by 0.2 (feature_updates)
+    settings: dict[str, Any] = {key: params[key] for key in ("representation_updates", "representation_lr") if key in params}
     if "noise_schedule" in params:
         settings["noise_schedule"] = params["noise_schedule"]
         settings["n_noise_levels"] = 1000 if params["noise_schedule"] in ("beta_cdf", "linear") else 50

@@ -66,9 +66,14 @@ CONFIGS: dict[str, tuple[type[BaseAlgorithm], str, Any, dict[str, Any]]] = {
         DiffRepSAC,
         "MlpPolicy",
         "Pendulum-v1",
-        dict(ent_coef=0.2, target_update_interval=2, feature_updates=2, policy_kwargs=SMALL),
+        dict(ent_coef=0.2, target_update_interval=2, representation_updates=2, policy_kwargs=SMALL),
     ),
-    "no-reward-head": (DiffRepSAC, "MlpPolicy", "Pendulum-v1", dict(reward_coef=0.0, feature_updates=0, policy_kwargs=SMALL)),
+    "no-reward-head": (
+        DiffRepSAC,
+        "MlpPolicy",
+        "Pendulum-v1",
+        dict(reward_coef=0.0, representation_updates=0, policy_kwargs=SMALL),
+    ),
     # Added before the core restructuring (#26): the other code paths of DiffRepSAC, and DiffRepCrossQ.
     "critic-psi+pretrain+interval2": (
         DiffRepSAC,
@@ -104,7 +109,7 @@ CONFIGS: dict[str, tuple[type[BaseAlgorithm], str, Any, dict[str, Any]]] = {
         DiffRepCrossQ,
         "MlpPolicy",
         "Pendulum-v1",
-        dict(ent_coef=0.1, feature_updates=2, policy_kwargs=dict(SMALL_CROSSQ, psi_batch_norm=True)),
+        dict(ent_coef=0.1, representation_updates=2, policy_kwargs=dict(SMALL_CROSSQ, psi_batch_norm=True)),
     ),
 }
 

@@ -17,9 +17,9 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 CONFIGS: dict[str, dict[str, Any]] = {
-    "neurips2024_updates": dict(feature_updates=4, representation_lr=3e-3, reward_coef=0.0),
-    "one_update_lr3e-3": dict(feature_updates=1, representation_lr=3e-3, reward_coef=0.0),
-    "one_update_lr3e-4": dict(feature_updates=1, representation_lr=3e-4, reward_coef=0.0),
+    "neurips2024_updates": dict(representation_updates=4, representation_lr=3e-3, reward_coef=0.0),
+    "one_update_lr3e-3": dict(representation_updates=1, representation_lr=3e-3, reward_coef=0.0),
+    "one_update_lr3e-4": dict(representation_updates=1, representation_lr=3e-4, reward_coef=0.0),
     "defaults": dict(),
     "sac": dict(),
 }

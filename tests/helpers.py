@@ -6,7 +6,7 @@ from typing import Any
 TINY_POLICY_KWARGS: dict[str, Any] = dict(
     net_arch=[32], psi_dim=16, psi_net_arch=[32], score_net_arch=[32], critic_net_arch=[32], rff_dim=16
 )
-TINY: dict[str, Any] = dict(learning_starts=100, batch_size=32, feature_updates=2, n_noise_levels=100)
+TINY: dict[str, Any] = dict(learning_starts=100, batch_size=32, representation_updates=2, n_noise_levels=100)
 
 
 def tiny_kwargs(**overrides: Any) -> dict[str, Any]:

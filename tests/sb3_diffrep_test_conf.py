@@ -4,7 +4,7 @@ hyperparams = {
     "default": dict(
         n_timesteps=200,
         policy="MlpPolicy",
-        feature_updates=1,
+        representation_updates=1,
         n_noise_levels=100,
         policy_kwargs=(
             "dict(net_arch=[16], psi_dim=8, psi_net_arch=[16], score_net_arch=[16], critic_net_arch=[16], rff_dim=8)"

@@ -85,10 +85,10 @@ def test_throughput_mode(capsys):
 
 def test_overrides_merge_policy_kwargs():
     base = {"learning_rate": 1e-3, "policy_kwargs": {"net_arch": [64], "score_model": "energy"}}
-    merged = merge_kwargs(base, {"policy_kwargs": {"score_model": "bilinear"}, "feature_updates": 2})
+    merged = merge_kwargs(base, {"policy_kwargs": {"score_model": "bilinear"}, "representation_updates": 2})
     assert merged == {
         "learning_rate": 1e-3,
-        "feature_updates": 2,
+        "representation_updates": 2,
         "policy_kwargs": {"net_arch": [64], "score_model": "bilinear"},
     }
     assert base["policy_kwargs"]["score_model"] == "energy"

@@ -45,7 +45,7 @@ def test_committed_runs_match_their_labels():
 
 
 @pytest.mark.parametrize(
-    "name, kwargs", [("diffrep_sac_psi_detached", "dict()"), ("diffrep_sac_frozen_psi", "dict(feature_updates=0)")]
+    "name, kwargs", [("diffrep_sac_psi_detached", "dict()"), ("diffrep_sac_frozen_psi", "dict(representation_updates=0)")]
 )
 def test_quick_ablations_with_psi_detached_can_be_rerun(name, kwargs):
     # the quick Reacher-v5 ablations were made before the shipped entry set critic_trains_psi ([bench]): --diffrep-drop
@@ -94,7 +94,7 @@ def test_standard_label_settings():
     prepared, kwargs = settings("sac_loop2024")  # SB3's SAC with the same loop
     assert prepared.label.algorithm_class is RunIntervalSAC and loop2024.items() <= kwargs.items()
     assert "policy_kwargs" not in kwargs
-    for label, setting in [("diffrep_sac_psi_detached", dict()), ("diffrep_sac_frozen_psi", dict(feature_updates=0))]:
+    for label, setting in [("diffrep_sac_psi_detached", dict()), ("diffrep_sac_frozen_psi", dict(representation_updates=0))]:
         prepared, kwargs = settings(label)  # ψ out of the critic's gradient (library default), the shipped loop kept
         assert prepared.label.algorithm_class is DiffRepSAC and (zoo_loop | setting).items() <= kwargs.items()
         assert "critic_trains_psi" not in kwargs and not prepared.new_model().critic_trains_psi

@@ -159,7 +159,7 @@ def test_critic_step_moves_psi_only_with_critic_trains_psi(critic_trains_psi):
 
 
 def test_actor_and_temperature_update_every_policy_delay_steps():
-    model = _warm(policy_delay=3, feature_updates=2)
+    model = _warm(policy_delay=3, representation_updates=2)
     model.train(gradient_steps=7, batch_size=32)
     assert model._n_updates == 7
     assert _adam_steps(model.critic.optimizer) == 7 and _adam_steps(model.representation.optimizer) == 14
@@ -180,10 +180,10 @@ def test_actor_step_trains_the_actor_only_and_reads_the_critic_in_eval_mode():
 @pytest.mark.parametrize("algorithm", [DiffRepCrossQ, DiffRepSAC])
 def test_pretraining_runs_once_before_the_first_update_and_not_after_load(tmp_path, algorithm):
     if algorithm is DiffRepCrossQ:
-        model = _warm(representation_pretrain_steps=5, feature_updates=1)
+        model = _warm(representation_pretrain_steps=5, representation_updates=1)
     else:
         model = DiffRepSAC(
-            "MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs(representation_pretrain_steps=5, feature_updates=1)
+            "MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs(representation_pretrain_steps=5, representation_updates=1)
         )
         model.learn(100)
     critic_before = copy.deepcopy(model.critic.state_dict())
@@ -246,7 +246,7 @@ class _OtherNStepBuffer(NStepReplayBuffer):
         (dict(critic_loss_coef=1.0), ValueError, "critic_loss_coef"),
         (dict(policy_delay=0), ValueError, "policy_delay"),
         (dict(representation_pretrain_steps=-1), ValueError, "representation_pretrain_steps"),
-        (dict(feature_updates=-1), ValueError, "feature_updates"),
+        (dict(representation_updates=-1), ValueError, "representation_updates"),
         (dict(critic_trains_psi="yes"), ValueError, "critic_trains_psi"),
         (dict(policy_kwargs=dict(batch_norm=False)), ValueError, "batch_norm"),
         (dict(policy_kwargs=dict(psi_batch_norm=1)), ValueError, "psi_batch_norm"),

@@ -22,7 +22,7 @@ from tests.helpers import assert_her_round_trip, flatten, tiny_kwargs
 
 
 def _tiny(**overrides):
-    """DiffRepTD3 keyword arguments with tiny networks (no ``feature_updates`` beyond DiffRepSAC's tiny ones)."""
+    """DiffRepTD3 keyword arguments with tiny networks (no ``representation_updates`` beyond DiffRepSAC's tiny ones)."""
     return tiny_kwargs(**overrides)
 
 
@@ -134,7 +134,7 @@ def test_multi_env_vec_normalize_and_seeding():
         (dict(foo=1), TypeError, "DiffRepTD3.__init__.. got an unexpected keyword argument 'foo'"),
         (dict(temperature_loss="alpha"), ValueError, "TD3 has no temperature"),
         (dict(variant="neurips2024"), ValueError, "variant=None or 'spectral2025'"),
-        (dict(feature_updates=-1), ValueError, "feature_updates must be an int >= 0"),
+        (dict(representation_updates=-1), ValueError, "representation_updates must be an int >= 0"),
         (dict(policy_kwargs=dict(share_features_extractor=True)), ValueError, "share_features_extractor"),
         (dict(psi_target_mode="ema", critic_trains_psi=True), ValueError, "cannot be combined"),
     ],

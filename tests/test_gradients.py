@@ -22,7 +22,7 @@ def _model(**options):
 
 
 def test_representation_update_changes_psi_but_not_critic_or_actor():
-    model = _model(feature_updates=1)
+    model = _model(representation_updates=1)
     psi, heads, actor = _params(model.representation.psi), _params(model.critic), _params(model.actor)
     score_head = _params(model.representation.score_head)
     losses = model.representation_learner.losses(model.replay_buffer.sample(32))
@@ -35,8 +35,8 @@ def test_representation_update_changes_psi_but_not_critic_or_actor():
 
 @pytest.mark.parametrize("critic_trains_psi", [False, True])
 def test_critic_and_actor_updates_leave_psi_alone_by_default(critic_trains_psi):
-    # feature_updates=0: train() only runs the SAC part, so any change of ψ comes from the critic or actor loss.
-    model = _model(feature_updates=0, critic_trains_psi=critic_trains_psi)
+    # representation_updates=0: train() only runs the SAC part, so any change of ψ comes from the critic or actor loss.
+    model = _model(representation_updates=0, critic_trains_psi=critic_trains_psi)
     psi, heads, actor = _params(model.representation.psi), _params(model.critic), _params(model.actor)
     model.train(gradient_steps=3, batch_size=32)
     assert _changed(heads, model.critic) and _changed(actor, model.actor)
@@ -80,7 +80,7 @@ def test_psi_target_is_a_polyak_copy(mode):
 
 
 def test_target_update_interval_counts_over_the_run():
-    model = _model(target_update_interval=2, feature_updates=0)
+    model = _model(target_update_interval=2, representation_updates=0)
     start = model._n_updates
     snapshots = []
     for _ in range(4):

@@ -72,7 +72,7 @@ def _same(before, after):
     ],
 )
 def test_non_finite_loss_names_the_loss_and_leaves_parameters_alone(module, loss, guarded):
-    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs(feature_updates=1))
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs(representation_updates=1))
     model.learn(120)
     target = model.policy
     for part in module.split("."):

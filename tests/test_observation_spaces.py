@@ -82,7 +82,7 @@ def test_target_encoder_is_a_polyak_copy():
 
 @pytest.mark.parametrize("critic_trains_psi", [False, True])
 def test_image_encoder_learns_from_the_representation_and_optionally_the_critic(critic_trains_psi):
-    model = _cnn_model(feature_updates=0, critic_trains_psi=critic_trains_psi)
+    model = _cnn_model(representation_updates=0, critic_trains_psi=critic_trains_psi)
     model.learn(110)
     encoder = model.representation.psi.features_extractor
     before = _params(encoder)

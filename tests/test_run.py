@@ -122,8 +122,10 @@ def test_variant_settings_and_overrides():
     assert model.psi_target is not None and model.critic.psi is model.psi_target
     assert model.representation.reward_head is not None
     assert model.policy.layer_norm and model.policy.rff_kind == "sincos" and model.policy.psi_dim == 512
-    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", variant="neurips2024", feature_updates=1, policy_kwargs=dict(psi_dim=32))
-    assert model.feature_updates == 1 and model.policy.psi_dim == 32
+    model = DiffRepSAC(
+        "MlpPolicy", "Pendulum-v1", variant="neurips2024", representation_updates=1, policy_kwargs=dict(psi_dim=32)
+    )
+    assert model.representation_updates == 1 and model.policy.psi_dim == 32
     assert model.noise_schedule == "beta_cdf" and model.noise_scale == 0.449 and model.exploration_epsilon == 0.01
     assert model.psi_target is None and model.critic.psi is model.representation.psi is model.critic_target.psi
 
@@ -138,7 +140,7 @@ def test_variant_settings_and_overrides():
         dict(psi_target_mode="ema", psi_tau=0.01),
         dict(critic_trains_psi=True),
         dict(exploration_epsilon=0.5),
-        dict(feature_updates=0),
+        dict(representation_updates=0),
         dict(noise_schedule="cosine", score_target="epsilon"),
         dict(noise_schedule="vp", policy_kwargs=dict(score_model="energy", noise_embedding="sinusoidal")),
         dict(policy_kwargs=dict(rff_kind="sincos", layer_norm=True, critic_net_arch=[16, 16])),
@@ -158,7 +160,7 @@ def test_options_run(options):
         assert "train/ortho_loss" in logged
     if options.get("ucb_coef"):
         assert logged["train/ucb_bonus"] > 0
-    if options.get("feature_updates") == 0:
+    if options.get("representation_updates") == 0:
         assert "train/score_loss" not in logged
 
 
@@ -176,7 +178,7 @@ def test_exploration_epsilon_replaces_actions():
 
 def test_library_defaults():
     model = DiffRepSAC("MlpPolicy", "Pendulum-v1", tau=0.02, policy_kwargs=dict(psi_dim=8))
-    assert (model.feature_updates, model.representation_lr, model.reward_coef) == (1, 3e-4, 0.1)
+    assert (model.representation_updates, model.representation_lr, model.reward_coef) == (1, 3e-4, 0.1)
     assert model.noise_schedule == "beta_cdf" and model.noise_scale == 0.449 and model.score_target == "score"
     assert model.psi_tau == 0.02  # follows tau unless set
     assert model.exploration_epsilon == 0.0 and model.psi_target_mode == "online" and not model.critic_trains_psi

@@ -167,7 +167,7 @@ def test_one_step_model_of_linear_gaussian_env():
     """
     th.set_num_threads(1)
     kwargs = tiny_kwargs(
-        learning_starts=100, feature_updates=4, representation_lr=3e-3, batch_size=128, exploration_epsilon=1.0,
+        learning_starts=100, representation_updates=4, representation_lr=3e-3, batch_size=128, exploration_epsilon=1.0,
         n_noise_levels=1000, policy_kwargs=dict(score_net_arch=[64, 64], psi_net_arch=[64]),
     )  # fmt: skip
     model = DiffRepSAC("MlpPolicy", LinearGaussianEnv(), seed=0, **kwargs)

@@ -49,7 +49,7 @@ def test_save_load_roundtrip(tmp_path, options):
         _assert_same_state(params, loaded.get_parameters())
         np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], actions)
         assert (
-            loaded.feature_updates == model.feature_updates
+            loaded.representation_updates == model.representation_updates
             and loaded.diffusion_schedule.n_levels == model.diffusion_schedule.n_levels
         )
         assert loaded.critic.psi is (loaded.psi_target if model.psi_target_mode == "ema" else loaded.representation.psi)

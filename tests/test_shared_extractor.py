@@ -47,13 +47,13 @@ def test_one_encoder_read_by_actor_and_psi(share):
 
 
 def test_actor_loss_does_not_train_the_shared_encoder():
-    model = _model(feature_updates=0).learn(110)
+    model = _model(representation_updates=0).learn(110)
     encoder = model.representation.psi.features_extractor
     before, actor_head = _copy(encoder), _copy(model.actor.mu)
     model.train(gradient_steps=2, batch_size=16)  # no representation update: nothing else trains the encoder
     assert _equal(before, encoder.parameters())
     assert not _equal(actor_head, model.actor.mu.parameters())
-    model.feature_updates = 1
+    model.representation_updates = 1
     model.train(gradient_steps=1, batch_size=16)
     assert not _equal(before, encoder.parameters())  # the representation loss does
 

@@ -63,10 +63,14 @@ def test_user_policy_kwargs_and_arguments_beat_variant():
         "MlpPolicy",
         "Pendulum-v1",
         variant="spectral2025",
-        feature_updates=3,
+        representation_updates=3,
         policy_kwargs=dict(psi_dim=16, rff_kind="sin", psi_target_mode="ema_next"),
     )
-    assert model.feature_updates == 3 and model.psi_target_mode == "ema_next" and model.policy.psi_target_mode == "ema_next"
+    assert (
+        model.representation_updates == 3
+        and model.psi_target_mode == "ema_next"
+        and model.policy.psi_target_mode == "ema_next"
+    )
     assert model.policy.psi_dim == 16 and model.policy.rff_kind == "sin"
     assert model.critic.psi is model.representation.psi  # ema_next: the critic reads the online ψ
 
@@ -189,7 +193,7 @@ def test_psi_has_one_optimizer(critic_trains_psi):
         "Pendulum-v1",
         critic_trains_psi=critic_trains_psi,
         representation_lr=1e-3,
-        **tiny_kwargs(feature_updates=1),
+        **tiny_kwargs(representation_updates=1),
     )
     optimizers = [model.actor.optimizer, model.critic.optimizer, model.representation.optimizer]
     for i, first in enumerate(optimizers):
@@ -249,7 +253,7 @@ def test_representation_step_moves_only_the_representation(warm_model):
     logs: dict[str, list[float]] = {"score_loss": [], "reward_loss": [], "psi_norm": []}
     batch = model._representation_step(32, logs, step=0)
     assert batch.observations.shape == (32, 3)
-    assert len(logs["score_loss"]) == model.feature_updates and all(np.isfinite(logs["score_loss"]))
+    assert len(logs["score_loss"]) == model.representation_updates and all(np.isfinite(logs["score_loss"]))
     assert _moved(before["rep"], model.representation)
     assert not _moved(before["critic"], model.critic) and not _moved(actor_before, model.actor)
 
@@ -357,6 +361,8 @@ def test_load_model_saved_by_0_2(name, algorithm):
     model.policy.set_training_mode(False)
     q_values = th.cat(model.critic(th.as_tensor(obs), th.as_tensor(actions)), 1).detach().numpy()
     np.testing.assert_allclose(q_values, np.load(DATA / f"{name}_q.npy"), rtol=1e-5, atol=1e-6)  # CPU rounding
+    # 0.2 saved the update count as feature_updates (1 in both fixtures): it is read under its name now
+    assert model.representation_updates == 1 and "feature_updates" not in model.__dict__
     model.learn(60, reset_num_timesteps=False)
 
 

@@ -35,8 +35,8 @@ class _OtherNStepBuffer(NStepReplayBuffer):
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(feature_updates=-1), "feature_updates"),
-        (dict(feature_updates=1.5), "feature_updates"),
+        (dict(representation_updates=-1), "representation_updates"),
+        (dict(representation_updates=1.5), "representation_updates"),
         (dict(representation_interval=0), "representation_interval"),
         (dict(representation_interval=2.0), "representation_interval"),
         (dict(representation_lr=0.0), "representation_lr"),
@@ -153,7 +153,22 @@ def test_unknown_policy_alias():
 
 
 def test_valid_edge_values_accepted():
-    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(feature_updates=0, exploration_epsilon=0.0, psi_tau=1.0))
-    assert model.feature_updates == 0 and model.psi_tau == 1.0
-    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(feature_updates=np.int64(2)))
-    assert model.feature_updates == 2 and isinstance(model.feature_updates, int)
+    model = DiffRepSAC(
+        "MlpPolicy", "Pendulum-v1", **tiny_kwargs(representation_updates=0, exploration_epsilon=0.0, psi_tau=1.0)
+    )
+    assert model.representation_updates == 0 and model.psi_tau == 1.0
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(representation_updates=np.int64(2)))
+    assert model.representation_updates == 2 and isinstance(model.representation_updates, int)
+
+
+@pytest.mark.parametrize("algorithm", ["DiffRepSAC", "DiffRepCrossQ", "DiffRepTD3"])
+def test_feature_updates_is_a_deprecated_name_of_representation_updates(algorithm):
+    import sb3_diffrep
+
+    cls = getattr(sb3_diffrep, algorithm)
+    kwargs = {key: value for key, value in tiny_kwargs().items() if key != "representation_updates"}
+    with pytest.warns(DeprecationWarning, match="feature_updates is deprecated: it is now called representation_updates"):
+        model = cls("MlpPolicy", "Pendulum-v1", **kwargs, feature_updates=3)
+    assert model.representation_updates == 3 and not hasattr(model, "feature_updates")
+    with pytest.raises(ValueError, match="feature_updates is the old name of representation_updates"):
+        cls("MlpPolicy", "Pendulum-v1", **kwargs, feature_updates=3, representation_updates=2)

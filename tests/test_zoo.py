@@ -26,7 +26,7 @@ TINY_PARAMS = [
     "-params",
     "learning_starts:50",
     "batch_size:32",
-    "feature_updates:1",
+    "representation_updates:1",
     "n_noise_levels:100",
     "policy_kwargs:dict(net_arch=[16],psi_dim=8,psi_net_arch=[16],score_net_arch=[16],critic_net_arch=[16],rff_dim=8)",
 ]
@@ -93,10 +93,10 @@ def test_sampler_merges_yaml_policy_kwargs():
     params = sample_diffrep_sac_params(trial, 1, 1, {"using_her_replay_buffer": False, "her_kwargs": {}})
     assert params["policy_kwargs"]["psi_net_arch"] == [7]  # kept from the YAML
     assert params["policy_kwargs"]["psi_dim"] == 2 ** trial.params["psi_dim_pow"]  # sampled wins
-    assert {"feature_updates", "representation_lr", "noise_schedule", "gamma", "batch_size"} <= params.keys()
+    assert {"representation_updates", "representation_lr", "noise_schedule", "gamma", "batch_size"} <= params.keys()
     # the converter (used by --trial-id) gives the same arguments from the stored trial parameters
     converted = convert_diffrep_sac_params(trial.params)
-    assert converted["feature_updates"] == params["feature_updates"]
+    assert converted["representation_updates"] == params["representation_updates"]
     DiffRepSAC("MlpPolicy", "Pendulum-v1", **{k: v for k, v in params.items() if k != "policy_kwargs"})
 
 
@@ -106,12 +106,12 @@ def test_td3_sampler_adds_the_diffrep_settings_to_td3s_search_space():
     _yaml_policy_kwargs.set({"psi_net_arch": [7], "critic_net_arch": [16]})
     trial = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1)).ask()
     params = sample_diffrep_td3_params(trial, 1, 1, {"using_her_replay_buffer": False, "her_kwargs": {}})
-    assert {"one_minus_gamma", "noise_type", "psi_dim_pow", "feature_updates", "noise_schedule"} <= trial.params.keys()
+    assert {"one_minus_gamma", "noise_type", "psi_dim_pow", "representation_updates", "noise_schedule"} <= trial.params.keys()
     assert (
         params["policy_kwargs"]["psi_net_arch"] == [7]
         and params["policy_kwargs"]["psi_dim"] == 2 ** trial.params["psi_dim_pow"]
     )
-    assert "noise_type" not in params and params["feature_updates"] == trial.params["feature_updates"]
+    assert "noise_type" not in params and params["representation_updates"] == trial.params["representation_updates"]
     model = DiffRepTD3(
         "MlpPolicy", "Pendulum-v1", learning_starts=20, **{k: v for k, v in params.items() if k != "learning_starts"}
     )
@@ -123,7 +123,7 @@ def test_td3_trial_conversion_keeps_the_zoo_noise_keys_or_none():
     from sb3_diffrep.zoo import convert_diffrep_td3_params
 
     base = dict(one_minus_gamma=0.01, batch_size_pow=5, learning_rate=1e-3, train_freq=1, tau=0.005, net_arch="small")
-    diffrep = dict(psi_dim_pow=5, feature_updates=2, representation_lr=1e-3, noise_schedule="vp")
+    diffrep = dict(psi_dim_pow=5, representation_updates=2, representation_lr=1e-3, noise_schedule="vp")
     noisy = convert_diffrep_td3_params({**base, **diffrep, "noise_type": "normal", "noise_std": 0.1})
     assert (noisy["noise_type"], noisy["noise_std"]) == ("normal", 0.1) and noisy["n_noise_levels"] == 50
     quiet = convert_diffrep_td3_params({**base, **diffrep, "noise_type": None, "noise_std": 0.3})

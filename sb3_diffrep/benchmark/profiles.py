@@ -184,7 +184,7 @@ STANDARD_LABELS: dict[str, Label] = {
     "diffrep_sac_frozen_psi": Label(
         "diffrep_sac",
         drop_keys=_PSI_ROUTING,
-        overrides=dict(feature_updates=0),
+        overrides=dict(representation_updates=0),
         description="DiffRepSAC, the shipped entry with ψ frozen at its random initialisation: the critic is linear on "
         "random features of (s, a) (#13 part 4)",
     ),

@@ -4,7 +4,7 @@ The core every Diff-SR algorithm shares: :class:`DiffRepAlgorithm`, the base to 
 :class:`~sb3_diffrep.common.settings.DiffRepSettings`), owns the :class:`~sb3_diffrep.common.representation_learner.
 RepresentationLearner`, and runs the gradient step of paper Algorithm 1 as a template (:meth:`DiffRepAlgorithm.train`):
 
-1. the representation update (``feature_updates`` score-matching updates on fresh minibatches, line 2);
+1. the representation update (``representation_updates`` score-matching updates on fresh minibatches, line 2);
 2. what the actor-critic update needs before the critic (:meth:`~DiffRepAlgorithm._step_inputs`: SAC's action sample
    and temperature update, CrossQ's temperature);
 3. the critic update on ``Q = wᵀφ`` (:meth:`~DiffRepAlgorithm._critic_step`, lines 3–5: how the critic forms Q and its
@@ -46,7 +46,7 @@ from sb3_diffrep.common.buffers import OneStepNStepReplayBuffer
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin
 from sb3_diffrep.common.representation_learner import RepresentationLearner
-from sb3_diffrep.common.settings import DiffRepSettings, upgrade_policy_kwargs
+from sb3_diffrep.common.settings import RENAMED_SETTINGS, DiffRepSettings, upgrade_policy_kwargs, upgrade_setting_names
 from sb3_diffrep.common.validation import check_bool
 
 __all__ = ["DiffRepAlgorithm", "FiniteCheckingBuffer", "StepInputs", "frozen"]
@@ -133,7 +133,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
 
     # The Diff-SR settings every algorithm takes (DiffRepSettings; see DiffRepSAC for their meaning), saved with the
     # model (_store_settings).
-    feature_updates: int
+    representation_updates: int
     representation_interval: int
     representation_lr: float | Schedule
     representation_pretrain_steps: int
@@ -168,7 +168,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         :param settings: The resolved settings
         :param check_finite: See ``DiffRepSAC``
         """
-        self.feature_updates = settings.feature_updates
+        self.representation_updates = settings.representation_updates
         self.representation_interval = settings.representation_interval
         self.representation_lr = settings.representation_lr
         self.representation_pretrain_steps = settings.representation_pretrain_steps
@@ -187,6 +187,9 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         # Models saved by 0.1 kept the schedule's name apart from the (unsaved) schedule object; models saved by 0.2
         # kept the representation lr schedule on the model (the learner holds it now). The one place old names map.
         self.noise_schedule = self.__dict__.pop("noise_schedule_name", self.noise_schedule)
+        self.__dict__.update(upgrade_setting_names(self.__dict__, warn=False))  # feature_updates (0.2)
+        for old in RENAMED_SETTINGS:
+            self.__dict__.pop(old, None)
         self.policy_kwargs = upgrade_policy_kwargs(self.policy_kwargs)  # feature_dim (0.1) -> psi_dim
         self.__dict__.pop("representation_lr_schedule", None)
         self._detect_frame_stack()
@@ -278,7 +281,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
 
     def _representation_step(self, batch_size: int, logs: dict[str, list[float]], step: int) -> ReplayBufferSamples:
         """
-        ``feature_updates`` score-matching updates of ψ, ζ (and the reward head), each on a fresh minibatch, at every
+        ``representation_updates`` score-matching updates of ψ, ζ (and the reward head), each on a fresh minibatch, at every
         ``representation_interval``-th gradient step of the run (none at the others).
 
         :param batch_size: Minibatch size
@@ -286,7 +289,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         :param step: Gradient step (over the run, from 0), for the interval and error messages
         :return: The last minibatch (a fresh one when no update ran), for the actor-critic updates, as in the 2024 code
         """
-        updates = self.feature_updates if step % self.representation_interval == 0 else 0
+        updates = self.representation_updates if step % self.representation_interval == 0 else 0
         return self.representation_learner.step(self._sample, batch_size, updates, logs, step)
 
     def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:

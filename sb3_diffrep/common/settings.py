@@ -42,6 +42,8 @@ class DiffRepKwargs(TypedDict, total=False):
     ``**diffrep_kwargs`` (``DiffRepTD3``); see :class:`DiffRepSettings` and ``DiffRepSAC`` for their meaning.
     """
 
+    representation_updates: int | None
+    #: Deprecated name of ``representation_updates`` (0.2); read as it, with a ``DeprecationWarning``
     feature_updates: int | None
     representation_interval: int | None
     representation_lr: float | Schedule | None
@@ -68,7 +70,7 @@ class DiffRepSettings:
     :meth:`resolve`; the values are validated and normalised (ints, floats, bools) on construction.
     """
 
-    feature_updates: int
+    representation_updates: int
     representation_interval: int
     representation_lr: float | Schedule
     representation_pretrain_steps: int
@@ -90,7 +92,7 @@ class DiffRepSettings:
         if not callable(self.representation_lr):
             check_positive("representation_lr", self.representation_lr, "a finite float > 0 or a schedule")
         checked: dict[str, Any] = dict(
-            feature_updates=_check_count("feature_updates", self.feature_updates, 0),
+            representation_updates=_check_count("representation_updates", self.representation_updates, 0),
             representation_pretrain_steps=_check_count(
                 "representation_pretrain_steps", self.representation_pretrain_steps, 0, "0: no pre-training"
             ),
@@ -133,6 +135,7 @@ class DiffRepSettings:
         :return: ``(settings, policy_kwargs)``, fully resolved
         :raises TypeError: For an argument that is not a Diff-SR setting
         """
+        explicit = upgrade_setting_names(explicit)
         unknown = [name for name in explicit if name not in LIBRARY_DEFAULTS]
         if unknown:
             raise TypeError(f"{algorithm}.__init__() got an unexpected keyword argument {unknown[0]!r}")
@@ -158,6 +161,34 @@ class DiffRepSettings:
         resolved.update({name: getattr(settings, name) for name in POLICY_SETTINGS})
         resolved["reward_head"] = settings.reward_coef > 0
         return settings, resolved
+
+
+#: Deprecated Diff-SR argument names and their names now (``representation_updates`` was ``feature_updates`` in 0.2).
+RENAMED_SETTINGS = {"feature_updates": "representation_updates"}
+
+
+def upgrade_setting_names(settings: dict[str, Any], warn: bool = True) -> dict[str, Any]:
+    """
+    The one place old Diff-SR argument names map to their names now (:data:`RENAMED_SETTINGS`): constructor arguments
+    and the attributes of a model saved by 0.2.
+
+    :param settings: Arguments (or a saved model's attributes) by name
+    :param warn: Issue a ``DeprecationWarning`` for each old name (a user's argument; not for a saved model)
+    :return: The same, old names replaced
+    :raises ValueError: If an old name and its new name are both set (not ``None``)
+    """
+    upgraded = dict(settings)
+    for old, new in RENAMED_SETTINGS.items():
+        if old not in upgraded:
+            continue
+        value = upgraded.pop(old)
+        if upgraded.get(new) is not None and value is not None:
+            raise ValueError(f"{old} is the old name of {new}: pass {new} only")
+        if warn:
+            warnings.warn(f"{old} is deprecated: it is now called {new}", DeprecationWarning, stacklevel=4)
+        if upgraded.get(new) is None:
+            upgraded[new] = value
+    return upgraded
 
 
 def resolve_policy_kwargs(preset: dict[str, Any], user: dict[str, Any]) -> dict[str, Any]:

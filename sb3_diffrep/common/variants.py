@@ -3,7 +3,7 @@ Named configurations of the Diff-SR settings (``DiffRepSAC(..., variant=NAME)``)
 
 The two public Diff-SR code bases disagree on most representation settings (see docs/guide/method.md, "Reference
 configurations"). Each is available as one argument, ``DiffRepSAC(..., variant=NAME)``. Anything the user passes
-beats the variant: an explicit argument (``DiffRepSAC(..., variant="neurips2024", feature_updates=1)``), a
+beats the variant: an explicit argument (``DiffRepSAC(..., variant="neurips2024", representation_updates=1)``), a
 ``policy_kwargs`` entry, and ``policy_kwargs["net_arch"]`` (which sets the critic heads as in SAC).
 
 * ``"neurips2024"``: the NeurIPS 2024 MuJoCo Diff-SR-SAC code (``haotiansun14/rl-rep``,
@@ -44,7 +44,7 @@ from torch import nn
 VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "neurips2024": dict(
         algorithm=dict(
-            feature_updates=4,
+            representation_updates=4,
             representation_interval=1,
             representation_lr=3e-3,
             noise_schedule="beta_cdf",
@@ -80,7 +80,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     ),
     "spectral2025": dict(
         algorithm=dict(
-            feature_updates=1,
+            representation_updates=1,
             representation_interval=1,
             representation_lr=1e-4,
             noise_schedule="vp",
@@ -125,7 +125,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
 #: ``representation_pretrain_steps`` (0: none) is in no reference code.
 LIBRARY_DEFAULTS: dict[str, Any] = {
     **VARIANTS["neurips2024"]["algorithm"],
-    "feature_updates": 1,
+    "representation_updates": 1,
     "representation_lr": 3e-4,
     "representation_pretrain_steps": 0,
     "reward_coef": 0.1,

@@ -114,7 +114,7 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
     target networks (neither for the heads nor for ψ): the current pairs ``(s, a)`` and the next pairs
     ``(s′, a′ ~ π(·|s′))`` go through ψ and the heads in one forward pass, so that the BatchRenorm layers normalise
     with the statistics of both; the next-state Q values are detached.
-    Per gradient step (:meth:`train`): ``feature_updates`` representation updates, each on a fresh minibatch
+    Per gradient step (:meth:`train`): ``representation_updates`` representation updates, each on a fresh minibatch
     (paper Algorithm 1, line 2); then, on the last of those minibatches, CrossQ's critic update; every
     ``policy_delay``-th step CrossQ's temperature and actor updates.
 
@@ -146,9 +146,9 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
     :param use_sde: Whether to use generalized State Dependent Exploration (gSDE)
     :param sde_sample_freq: Sample a new noise matrix every n steps when using gSDE (-1: once per rollout)
     :param use_sde_at_warmup: Whether to use gSDE instead of uniform sampling during the warm up phase
-    :param feature_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
+    :param representation_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
         (int >= 0; 0 freezes ψ). Default 1, as ``DiffRepSAC``
-    :param representation_interval: Run the ``feature_updates`` representation updates only every this many gradient
+    :param representation_interval: Run the ``representation_updates`` representation updates only every this many gradient
         steps, counted over the run. Default 1
     :param representation_lr: Learning rate of ψ, the score head and the reward head (float or schedule). Default 3e-4
     :param representation_pretrain_steps: Score-matching updates of ψ (and of the score and reward heads) on the
@@ -174,7 +174,7 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
-    :param diffrep_kwargs: The Diff-SR settings above (``feature_updates`` to ``exploration_epsilon``), keyword
+    :param diffrep_kwargs: The Diff-SR settings above (``representation_updates`` to ``exploration_epsilon``), keyword
         arguments declared once by :class:`~sb3_diffrep.common.settings.DiffRepKwargs`. DiffRepSAC's arguments that
         have no meaning here (``tau``, ``target_update_interval``, ``psi_target_mode`` other than ``"online"``,
         ``psi_tau``, ``variant``, the UCB bonus, ...) raise a ``ValueError`` that names the argument and says why

@@ -35,7 +35,7 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
     The critic is linear in spectral features of a representation ψ(s, a):
     ``Q_k(s,a) = w_kᵀ ELU(W_k · RFF_k(ψ(s,a))) + b_k``, and ψ is learned by denoising score matching of the next
     state with the factorised score ``ψ(s,a)ᵀ ζ(s̃′, β)``. The diffusion model is never sampled.
-    Per gradient step (:meth:`train`): ``feature_updates`` representation updates, each on a fresh minibatch
+    Per gradient step (:meth:`train`): ``representation_updates`` representation updates, each on a fresh minibatch
     (paper Algorithm 1, line 2); then, on the last of those minibatches, SAC's temperature, critic and actor updates
     (in SB3's order) and the target updates.
 
@@ -72,13 +72,13 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
     :param use_sde_at_warmup: Whether to use gSDE instead of uniform sampling during the warm up phase
     :param variant: ``None`` (library defaults), ``"neurips2024"`` or ``"spectral2025"``: a reference configuration
         of all Diff-SR settings below and of the network sizes (see :mod:`sb3_diffrep.common.variants`).
-        Arguments passed explicitly (not ``None``) override the variant. The Diff-SR settings, ``feature_updates``
+        Arguments passed explicitly (not ``None``) override the variant. The Diff-SR settings, ``representation_updates``
         to ``temperature_loss`` (not ``encoder_tau``, ``ucb_regularization``, ``ucb_momentum``, ``ucb_update_interval``),
         are keyword arguments declared once,
         by :class:`~sb3_diffrep.common.settings.DiffRepKwargs` (``**diffrep_kwargs``)
-    :param feature_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
+    :param representation_updates: Representation (score-matching) updates per gradient step, each on a fresh minibatch
         (int >= 0; 0 freezes ψ). Default 1 (2024 code: 4)
-    :param representation_interval: Run the ``feature_updates`` representation updates only every this many gradient
+    :param representation_interval: Run the ``representation_updates`` representation updates only every this many gradient
         steps, counted over the run (the critic and actor update at every step; in between they take a fresh
         minibatch). Default 1 (both reference codes); 2 makes a gradient step about a quarter cheaper
         (docs/perf-notes.md), at the sample-efficiency cost measured there
