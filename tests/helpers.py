@@ -1,5 +1,6 @@
 """Helpers shared by the test modules (``from tests.helpers import tiny_kwargs``): tiny networks, flattening."""
 
+from pathlib import Path
 from typing import Any
 
 #: Tiny networks so that a few hundred steps take seconds on 2 CPU cores.
@@ -50,3 +51,9 @@ def assert_her_round_trip(model: Any, make_env: Any, tmp_path: Any, steps: int =
     assert loaded.replay_buffer.size() == model.replay_buffer.size()
     loaded.learn(steps, reset_num_timesteps=False)
     return loaded
+
+
+def run_folder(root: Path, label: str, env_id: str = "Pendulum-v1") -> Path:
+    """The one folder ``<root>/<env>/<label>@<digest8>`` (``root``: ``<out>/runs`` or a checkpoint root)."""
+    [folder] = (root / env_id).glob(f"{label}@*")
+    return folder

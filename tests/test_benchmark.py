@@ -5,6 +5,7 @@ import pytest
 
 from sb3_diffrep.benchmark import PROFILES, interquartile_mean_ci, main, merge_kwargs, zoo_entry
 from sb3_diffrep.benchmark.config import ZooEntry
+from tests.helpers import run_folder
 
 
 def constructor_kwargs(entry):
@@ -34,22 +35,22 @@ def test_benchmark_end_to_end(tmp_path, capsys):
     args = ["--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "200", "--seeds", "3"]
     args += ["--eval-freq", "100", "--eval-episodes", "1", "--window", "100", "--out", str(tmp_path), "--threads", "1"]
     main(args)
-    runs = tmp_path / "runs" / "Pendulum-v1"
+    runs = {algo: run_folder(tmp_path / "runs", algo) for algo in ("diffrep_sac", "sac")}
     for algo in ("diffrep_sac", "sac"):
         for seed in range(3):
-            table = np.genfromtxt(runs / algo / f"seed{seed}.csv", delimiter=",", names=True)
+            table = np.genfromtxt(runs[algo] / f"seed{seed}.csv", delimiter=",", names=True)
             assert list(table["step"]) == [100, 200]
             assert np.all(table["env_steps_per_s"] > 0) and np.all(table["peak_memory_mb"] > 0)
-            assert (runs / algo / f"seed{seed}.done").exists()
+            assert (runs[algo] / f"seed{seed}.done").exists()
     assert (tmp_path / "curves_Pendulum-v1.png").stat().st_size > 0
     summary = (tmp_path / "summary.md").read_text()
     assert "| diffrep_sac | 3 |" in summary and "| sac | 3 |" in summary and "[" in summary
     # a second call skips finished runs; an interrupted one (no .done marker) is run again
-    finished = (runs / "sac" / "seed0.csv").stat().st_mtime_ns
-    (runs / "sac" / "seed1.done").unlink()
+    finished = (runs["sac"] / "seed0.csv").stat().st_mtime_ns
+    (runs["sac"] / "seed1.done").unlink()
     main(args)
-    assert (runs / "sac" / "seed0.csv").stat().st_mtime_ns == finished
-    assert (runs / "sac" / "seed1.done").exists()
+    assert (runs["sac"] / "seed0.csv").stat().st_mtime_ns == finished
+    assert (runs["sac"] / "seed1.done").exists()
 
 
 def test_throughput_mode_compares_configurations(capsys):
@@ -99,11 +100,11 @@ def test_labelled_diffrep_runs_share_the_summary(tmp_path):
     common += ["--window", "150", "--out", str(tmp_path), "--threads", "1"]
     main(["--algos", "diffrep_sac", "sac", *common])
     main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", *common])
-    bilinear_csv = tmp_path / "runs" / "Pendulum-v1" / "bilinear" / "seed0.csv"
+    bilinear_csv = run_folder(tmp_path / "runs", "bilinear") / "seed0.csv"
     before = bilinear_csv.read_text()
     main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", *common])  # skipped: done
     assert bilinear_csv.read_text() == before
-    with pytest.raises(SystemExit, match=r"bilinear/seed0: oops None recorded, '1' now"):  # other settings: refused
+    with pytest.raises(SystemExit, match=r"1 run\(s\) did not finish:\n.*bilinear@.*unexpected keyword argument 'oops'"):
         main(["--algos", "diffrep_sac", "--diffrep-name", "bilinear", "--diffrep-kwargs", "dict(oops=1)", *common])
     main(["--algos", "sac", "--baseline-suffix", "_temp", "--baseline-kwargs", "dict(ent_coef='auto_0.1')", *common])
     main(["--algos", "sac", *common[:1], "InvertedPendulum-v5", *common[2:]])  # another env: Pendulum's section stays
@@ -124,7 +125,7 @@ def test_pomdp_task_runs_under_the_same_wrappers(tmp_path):
     args = ["--algos", "diffrep_sac", "sac", "--envs", "Hopper-MaskedVel-v5", "--steps", "120", "--seeds", "1"]
     main([*args, "--eval-freq", "120", "--eval-episodes", "1", "--window", "120", "--out", str(tmp_path), "--threads", "1"])
     for algo in ("diffrep_sac", "sac"):
-        assert (tmp_path / "runs" / "Hopper-MaskedVel-v5" / algo / "seed0.done").exists()
+        assert (run_folder(tmp_path / "runs", algo, "Hopper-MaskedVel-v5") / "seed0.done").exists()
     assert PROFILES["pomdp"].envs.keys() == {
         "HalfCheetah-MaskedVel-v5",
         "Hopper-MaskedVel-v5",
@@ -137,7 +138,7 @@ def test_final_step_is_evaluated_once(tmp_path):
     # 250 steps with an evaluation every 100: evaluations at 100, 200 and the final step 250 (the "final return")
     args = ["--algos", "sac", "--envs", "Pendulum-v1", "--steps", "250", "--seeds", "1", "--eval-freq", "100"]
     main([*args, "--eval-episodes", "1", "--window", "100", "--out", str(tmp_path), "--threads", "1"])
-    table = np.genfromtxt(tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv", delimiter=",", names=True)
+    table = np.genfromtxt(run_folder(tmp_path / "runs", "sac") / "seed0.csv", delimiter=",", names=True)
     assert list(table["step"]) == [100, 200, 250]
 
 
@@ -158,7 +159,8 @@ def test_seed_option_runs_exactly_those_seeds_and_summarize_rebuilds_the_summary
     common += ["--envs", "Pendulum-v1", "--steps", "200", "--eval-freq", "100", "--eval-episodes", "1", "--threads", "1"]
     main([*common, "--seeds", "2", "--out", str(tmp_path / "full")])
     main([*common, "--seed", "1", "--out", str(tmp_path / "split")])
-    runs = {name: tmp_path / name / "runs" / "Pendulum-v1" / "sac" for name in ("full", "split")}
+    runs = {name: run_folder(tmp_path / name / "runs", "sac") for name in ("full", "split")}
+    assert runs["full"].name == runs["split"].name  # the seed is not part of a run's settings digest
     assert sorted(path.name for path in runs["split"].glob("*.csv")) == ["seed1.csv"]
     columns = ["step", "eval_return_mean", "eval_return_std"]
     tables = [np.genfromtxt(runs[name] / "seed1.csv", delimiter=",", names=True)[columns] for name in ("full", "split")]
@@ -202,11 +204,11 @@ def test_price_of_partial_observability(tmp_path):
 
     out, reference = tmp_path / "pomdp", tmp_path / "standard"
     for seed, final in enumerate([100.0, 200.0]):
-        _write_run(out / "runs" / "Hopper-MaskedVel-v5" / "sac", seed, [5000, 10000], [50.0, final])
+        _write_run(out / "runs" / "Hopper-MaskedVel-v5" / "sac@00000001", seed, [5000, 10000], [50.0, final])
     for seed, value in enumerate([300.0, 400.0, 500.0]):  # read at the masked runs' last step, 10000
-        _write_run(reference / "runs" / "Hopper-v5" / "sac", seed, [5000, 15000], [value - 100, value + 100])
-    _write_run(reference / "runs" / "Hopper-v5" / "crossq", 0, [5000], [1.0])  # never reaches 10000: not a reference
-    _write_run(out / "runs" / "Hopper-MaskedVel-v5" / "crossq", 0, [5000, 10000], [1.0, 2.0])
+        _write_run(reference / "runs" / "Hopper-v5" / "sac@00000002", seed, [5000, 15000], [value - 100, value + 100])
+    _write_run(reference / "runs" / "Hopper-v5" / "crossq@00000003", 0, [5000], [1.0])  # never reaches 10000: not a reference
+    _write_run(out / "runs" / "Hopper-MaskedVel-v5" / "crossq@00000004", 0, [5000, 10000], [1.0, 2.0])
     lines = price_of_partial_observability(out, reference, ["Hopper-MaskedVel-v5", "Pendulum-v1"], ["sac", "crossq"])
     rows = [line for line in lines if line.startswith("| Hopper")]
     ratio, low, high = ratio_of_means_ci(np.array([100.0, 200.0]), np.array([300.0, 400.0, 500.0]))

@@ -1,5 +1,6 @@
 """The benchmark reads zoo entries as the zoo does: policy, normalize, HER, wrappers, frame stacks, noise, schedules."""
 
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -9,11 +10,13 @@ from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
-import sb3_diffrep.benchmark.recorder as recorder_module
+import sb3_diffrep.benchmark.records as recorder_module
 from sb3_diffrep.benchmark import zoo_entry
 from sb3_diffrep.benchmark.config import ZooEntry
 from sb3_diffrep.benchmark.profiles import Label
-from sb3_diffrep.benchmark.runner import prepare_run, run_one
+from sb3_diffrep.benchmark.runner import run_one
+from sb3_diffrep.benchmark.spec import prepare_run
+from tests.test_benchmark_resume import make_spec
 from tests.helpers import TINY_POLICY_KWARGS
 
 GOAL_ENV = "BenchmarkPointGoal-v0"
@@ -88,9 +91,9 @@ def test_her_entry_with_normalize_evaluates_with_synced_statistics(tmp_path, mon
     }
     for name, label in labels.items():
         checked.clear()
-        csv_path = tmp_path / name / "seed0.csv"
-        run_one(label, GOAL_ENV, 0, 150, 60, 2, csv_path)
-        table = np.genfromtxt(csv_path, delimiter=",", names=True)
+        spec = dataclasses.replace(make_spec(label, tmp_path, GOAL_ENV, steps=150), eval_freq=60, name=name)
+        run_one(spec)
+        table = np.genfromtxt(spec.csv_path, delimiter=",", names=True)
         assert checked == [60, 120, 150] and list(table["step"]) == checked
         assert np.all((table["eval_success_rate"] >= 0) & (table["eval_success_rate"] <= 1))
     model = prepare_run(labels["sac"], GOAL_ENV, 0, 150).new_model()

@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 
 import sb3_diffrep.benchmark.resume as resume_module
-from sb3_diffrep.benchmark import main, zoo_entry
+from sb3_diffrep.benchmark import CSV_FIELDS, main, zoo_entry
 from sb3_diffrep.benchmark.profiles import Label
 from sb3_diffrep.benchmark.runner import run_one
-from tests.helpers import TINY_POLICY_KWARGS
+from sb3_diffrep.benchmark.spec import RunSpec, run_settings
+from tests.helpers import TINY_POLICY_KWARGS, run_folder
 
 EVAL_COLUMNS = ["step", "eval_return_mean", "eval_return_std"]
 TINY_DIFFREP = repr(dict(policy_kwargs=TINY_POLICY_KWARGS, batch_size=32, n_noise_levels=100))
@@ -26,8 +27,14 @@ TINY_BASELINE = "dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)"
 
 def evaluations(out: Path, label: str, seed: int = 0, env_id: str = "Pendulum-v1") -> list[tuple[float, ...]]:
     """The (step, mean, std) rows of a run's CSV."""
-    table = np.genfromtxt(out / "runs" / env_id / label / f"seed{seed}.csv", delimiter=",", names=True, ndmin=1)
+    table = np.genfromtxt(run_folder(out / "runs", label, env_id) / f"seed{seed}.csv", delimiter=",", names=True, ndmin=1)
     return [tuple(float(row[column]) for column in EVAL_COLUMNS) for row in table]
+
+
+def make_spec(label: Label, out: Path, env_id: str = "Pendulum-v1", seed: int = 0, steps: int = 200, **kwargs) -> RunSpec:
+    """A run spec with its settings prepared as the command line prepares them (evaluation every 100 steps, 2 episodes)."""
+    evaluation = dict(eval_freq=100, eval_episodes=2, checkpoint_root=out / "checkpoints") | kwargs
+    return RunSpec(label.algo, label, env_id, seed, steps, settings=run_settings(label, env_id, steps), out=out, **evaluation)
 
 
 def arguments(out: Path, steps: int, checkpoint_freq: int, *extra: str) -> list[str]:
@@ -41,18 +48,19 @@ def test_run_killed_by_sigkill_resumes_with_the_same_evaluations(tmp_path):
     out = tmp_path / "killed"
     command = [sys.executable, "-m", "sb3_diffrep.benchmark", *arguments(out, 600, 100, *labels)]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    checkpoint = out / "checkpoints" / "Pendulum-v1" / "diffrep_sac" / "seed0" / "step_200.ckpt"
+    checkpoint = run_folder(tmp_path / "uninterrupted" / "runs", "diffrep_sac").name + "/seed0/step_200.ckpt"
+    checkpoint = out / "checkpoints" / "Pendulum-v1" / checkpoint  # the same settings: the same folder name
     deadline = time.monotonic() + 120
     while not checkpoint.exists() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
     os.kill(process.pid, signal.SIGKILL)  # mid-training, between the checkpoints at 200 and 300 (or later)
     process.wait()
     assert process.returncode == -signal.SIGKILL and checkpoint.parent.is_dir()
-    assert not (out / "runs" / "Pendulum-v1" / "diffrep_sac" / "seed0.done").exists()
+    assert not (run_folder(out / "runs", "diffrep_sac") / "seed0.done").exists()
     main(arguments(out, 600, 100, *labels))  # the same command again
     assert evaluations(out, "diffrep_sac") == evaluations(tmp_path / "uninterrupted", "diffrep_sac")
     assert [row[0] for row in evaluations(out, "diffrep_sac")] == [100, 200, 300, 400, 500, 600]
-    info = json.loads((out / "runs" / "Pendulum-v1" / "diffrep_sac" / "seed0.json").read_text())
+    info = json.loads((run_folder(out / "runs", "diffrep_sac") / "seed0.json").read_text())
     assert info["finished"] and [session["from_step"] for session in info["sessions"]][:1] == [0]
     assert len(info["sessions"]) == 2 and info["sessions"][1]["from_step"] >= 200
     assert not checkpoint.parent.exists()  # a finished run's checkpoints are deleted
@@ -95,14 +103,16 @@ def normalized_pendulum_entry(env_id):
 
 def reference_and_resumed_rows(
     label: Label, run: dict, tmp_path: Path, monkeypatch, checkpoint_freq: int, lose_json: bool = False
-) -> list[list]:
+) -> list[RunSpec]:
     """
     Run ``label`` uninterrupted, then again stopped right after its first checkpoint and resumed (its unfinished
     ``seed0.json`` deleted in between with ``lose_json``, as between sittings).
 
-    :return: The (step, mean, std) rows of the two CSVs
+    :return: The two runs' specs, uninterrupted and resumed
     """
-    run_one(label, **run, csv_path=tmp_path / "ref" / "seed0.csv")
+    reference, resumed = make_spec(label, tmp_path / "ref", **run), make_spec(label, tmp_path / "resumed", **run)
+    resumed = dataclasses.replace(resumed, checkpoint_freq=checkpoint_freq)
+    run_one(reference)
     save_checkpoint = resume_module.save_checkpoint
 
     def save_then_stop(model, path):
@@ -110,17 +120,19 @@ def reference_and_resumed_rows(
         raise Interrupted
 
     monkeypatch.setattr(resume_module, "save_checkpoint", save_then_stop)
-    resumed = dict(csv_path=tmp_path / "resumed" / "seed0.csv", checkpoint_dir=tmp_path / "ckpt")
     with pytest.raises(Interrupted):
-        run_one(label, **run, **resumed, checkpoint_freq=checkpoint_freq)
+        run_one(resumed)
     monkeypatch.undo()
     if lose_json:
-        (tmp_path / "resumed" / "seed0.json").unlink()
-    run_one(label, **run, **resumed, checkpoint_freq=checkpoint_freq)
-    return [
-        np.genfromtxt(tmp_path / name / "seed0.csv", delimiter=",", names=True)[EVAL_COLUMNS].tolist()
-        for name in ("ref", "resumed")
-    ]
+        resumed.csv_path.with_suffix(".json").unlink()
+    run_one(resumed)
+    assert reference.csv_path.parent.name == resumed.csv_path.parent.name  # the same settings: the same folder name
+    return [reference, resumed]
+
+
+def rows(spec: RunSpec) -> list:
+    """The (step, mean, std) rows of a run's CSV."""
+    return np.genfromtxt(spec.csv_path, delimiter=",", names=True)[EVAL_COLUMNS].tolist()
 
 
 def test_normalized_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path, monkeypatch):
@@ -128,10 +140,10 @@ def test_normalized_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path,
     label = Label("sac", entry=normalized_pendulum_entry, overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32))
     run = dict(env_id="Pendulum-v1", seed=0, steps=300, eval_freq=100, eval_episodes=2)
     # The unfinished run's JSON lost between sittings (it is not committed): the checkpoint still names the session.
-    rows = reference_and_resumed_rows(label, run, tmp_path, monkeypatch, checkpoint_freq=200, lose_json=True)
-    sessions = json.loads((tmp_path / "resumed" / "seed0.json").read_text())["sessions"]
+    reference, resumed = reference_and_resumed_rows(label, run, tmp_path, monkeypatch, checkpoint_freq=200, lose_json=True)
+    sessions = json.loads(resumed.csv_path.with_suffix(".json").read_text())["sessions"]
     assert [session["from_step"] for session in sessions] == [0, 200]
-    assert rows[0] == rows[1] and len(rows[0]) == 3
+    assert rows(reference) == rows(resumed) and len(rows(reference)) == 3
 
 
 def test_parallel_jobs_give_the_sequential_results(tmp_path):
@@ -146,167 +158,115 @@ def test_a_run_finished_by_another_process_meanwhile_is_left_as_it_is(tmp_path):
     """Two commands on one folder: a run listed as to do but finished by the other before the lock is not rerun."""
     from sb3_diffrep.benchmark.runner import RunFinishedError
     from sb3_diffrep.benchmark.executors import InProcessExecutor
-    from sb3_diffrep.benchmark.scheduler import RunTask
 
-    label = Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32))
-    task = RunTask("sac", label, "Pendulum-v1", 0, 200, 100, 2, tmp_path, tmp_path / "checkpoints", 0)
+    task = make_spec(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)), tmp_path)
     assert not task.done
     task.csv_path.parent.mkdir(parents=True)
     task.csv_path.write_text("the other process's results\n")
     task.csv_path.with_suffix(".done").touch()  # finished after this command listed it
     with pytest.raises(RunFinishedError, match="finished by another process"):
-        task.run()
+        run_one(task)
     assert [status for _, (status, _) in InProcessExecutor().map([task])] == ["finished"]
     assert task.csv_path.read_text() == "the other process's results\n"
 
 
-def test_runs_on_record_with_other_settings_are_refused(tmp_path):
-    """A label whose settings changed since its runs: neither counted as the new settings' runs nor resumed."""
+def test_a_label_whose_settings_change_files_its_new_runs_apart(tmp_path):
+    """Runs are keyed by their settings: other settings under the same label never count as, or resume, its runs."""
     main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])
+    [first] = (tmp_path / "runs" / "Pendulum-v1").iterdir()
+    before = {path.name: path.read_bytes() for path in first.iterdir()}
     wider = "dict(policy_kwargs=dict(net_arch=[16]), batch_size=64)"
-    with pytest.raises(SystemExit, match=r"runs/Pendulum-v1/sac/seed0: batch_size '32' recorded, '64' now"):
-        main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", wider])
-    with pytest.raises(SystemExit, match=r"steps '200' recorded, '300' now"):
-        main([*arguments(tmp_path, 300, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])
-    before = evaluations(tmp_path, "sac")
-    (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.done").unlink()  # unfinished: its JSON is on record too
-    with pytest.raises(SystemExit, match="other settings than their label's now"):
-        main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", wider])
-    assert evaluations(tmp_path, "sac") == before
-    main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])  # same settings: runs
-    assert (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.done").exists()
+    main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", wider])
+    main([*arguments(tmp_path, 300, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])  # another budget
+    folders = sorted(path.name for path in (tmp_path / "runs" / "Pendulum-v1").iterdir())
+    assert len(folders) == 3 and all(re.fullmatch(r"sac@[0-9a-f]{8}", name) for name in folders)
+    assert {path.name: path.read_bytes() for path in first.iterdir()} == before
+    records = [json.loads((tmp_path / "runs" / "Pendulum-v1" / name / "seed0.json").read_text()) for name in folders]
+    assert sorted(record["settings"]["batch_size"] + "/" + str(record["steps"]) for record in records) == [
+        "32/200",
+        "32/300",
+        "64/200",
+    ]
+    summary = (tmp_path / "summary.md").read_text()
+    assert all(f"| {name} | 1 |" in summary for name in folders) and "| sac | 1 |" not in summary
+    main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])  # nothing to run
+    assert {path.name: path.read_bytes() for path in first.iterdir()} == before
 
 
-def test_unreadable_or_settingless_json_on_record_is_refused(tmp_path):
-    from sb3_diffrep.benchmark.runner import RecordedSettingsError
-    from sb3_diffrep.benchmark.scheduler import RunTask, check_recorded_settings
+def test_the_digest_is_that_of_the_recorded_identity(tmp_path):
+    from sb3_diffrep.benchmark.spec import IDENTITY_KEYS, run_digest
 
-    task = RunTask("sac", Label("sac"), "Pendulum-v1", 0, 200, 100, 2, tmp_path, tmp_path / "checkpoints", 0)
-    check_recorded_settings([task])  # nothing on record: nothing to refuse
-    json_path = task.csv_path.with_suffix(".json")
-    json_path.parent.mkdir(parents=True)
-    for text, problem in [('{"label": "sac", "sett', "unreadable"), ('{"label": "sac", "steps": 200}', "not recorded")]:
-        json_path.write_text(text)
-        assert task.recorded_differences() == {"settings": (problem, "the label's")}
-        with pytest.raises(RecordedSettingsError, match=f"sac/seed0: settings '{problem}' recorded"):
-            check_recorded_settings([task])
+    spec = make_spec(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)), tmp_path)
+    run_one(spec)
+    record = json.loads(spec.csv_path.with_suffix(".json").read_text())
+    assert spec.csv_path.parent.name == f"sac@{run_digest(record)}" and set(IDENTITY_KEYS) <= set(record)
+    for key in IDENTITY_KEYS:  # each part of the identity changes the digest
+        changed = {**record, key: {"other": "1"} if key == "settings" else "other"}
+        assert run_digest(changed) != run_digest(record)
+    assert run_digest({**record, "seed": 5, "sessions": [], "label_description": "x"}) == run_digest(record)
 
 
-def test_run_info_reader_names_the_file_and_orders_seeds(tmp_path):
-    from sb3_diffrep.benchmark.runinfo import RunInfoError, finished_run_infos, read_run_info, recorded_settings
+def test_records_reader_names_the_file_and_orders_seeds(tmp_path):
+    from sb3_diffrep.benchmark.records import load_results, read_record
 
-    folder = tmp_path / "runs" / "Pendulum-v1" / "sac"
+    folder = tmp_path / "runs" / "Pendulum-v1" / "sac@0123abcd"
     folder.mkdir(parents=True)
     for seed, finished in [(10, True), (2, True), (0, False), (1, True)]:
-        info = {"seed": seed, "steps": 200, "settings": {"batch_size": "32"}, "finished": finished}
-        (folder / f"seed{seed}.json").write_text(json.dumps(info))
-    (folder / "seed3.json.partial").write_text("{")  # a write in progress is not a run's JSON
-    assert [info["seed"] for info in finished_run_infos(folder)] == [1, 2, 10]
-    assert recorded_settings(read_run_info(folder / "seed2.json")) == {"batch_size": "32", "steps": "200"}
-    with pytest.raises(RunInfoError, match=r"seed2\.json: records no settings"):
-        recorded_settings({"steps": 200}, folder / "seed2.json")
+        (folder / f"seed{seed}.csv").write_text(f"{','.join(CSV_FIELDS)}\n100,{seed}.5,0,1,2,3,\n")
+        if finished:
+            (folder / f"seed{seed}.done").touch()
+    table = load_results(tmp_path)
+    assert table["seed"].tolist() == [1, 2, 10] and table["eval_return_mean"].tolist() == [1.5, 2.5, 10.5]
+    assert set(table["label"]) == {"sac"} and set(table["digest"]) == {"0123abcd"} and table["eval_success_rate"].isna().all()
     for text, problem in [("[1, 2]", "a JSON list, not an object"), ('{"seed": 3', "Expecting")]:
         (folder / "seed3.json").write_text(text)
-        with pytest.raises(RunInfoError, match=rf"sac/seed3\.json: unreadable \({problem}"):
-            read_run_info(folder / "seed3.json")
-        with pytest.raises(RunInfoError, match=r"seed3\.json"):
-            finished_run_infos(folder)
+        with pytest.raises(ValueError, match=rf"sac@0123abcd/seed3\.json: unreadable \({problem}"):
+            read_record(folder / "seed3.json")
 
 
-def test_relabel_moves_runs_and_an_unfinished_run_resumes_under_the_new_label(tmp_path, monkeypatch, capsys):
-    from sb3_diffrep.benchmark.runner import run_lock
-
-    tiny = ["--algos", "sac", "--baseline-kwargs", TINY_BASELINE, "--seeds", "2"]
-    main([*arguments(tmp_path / "ref", 300, 0), *tiny])
-    save_checkpoint = resume_module.save_checkpoint
-
-    def save_then_stop(model, path):
-        written = save_checkpoint(model, path)
-        if path.parent.name == "seed1" and model.num_timesteps == 200:
-            raise Interrupted
-        return written
-
-    monkeypatch.setattr(resume_module, "save_checkpoint", save_then_stop)
-    out = tmp_path / "out"
-    with pytest.raises(Interrupted):  # seed 0 finishes, seed 1 stops after its checkpoint at 200
-        main([*arguments(out, 300, 100), *tiny])
-    monkeypatch.undo()
-    runs, checkpoints = out / "runs" / "Pendulum-v1", out / "checkpoints" / "Pendulum-v1"
-    before = sorted(str(path.relative_to(out)) for path in out.rglob("seed*") if ".lock" not in path.name)
-    relabel = ["--out", str(out), "--envs", "Pendulum-v1", "--relabel", "sac", "sac_tiny"]
-    for arguments_, error in [
-        (relabel, "--why: say why"),
-        ([*relabel, "--why", "x", "--seeds", "1"], "--seeds do not apply"),
-        (["--out", str(out), "--relabel", "sac", "sac_tiny", "--why", "tiny"], "give them"),
-    ]:
-        with pytest.raises(SystemExit) as raised:
-            main(arguments_)
-        assert error in str(raised.value) + capsys.readouterr().err
-    for lock in (checkpoints / "sac" / "seed1.lock", checkpoints / "sac_tiny" / "seed0.lock"):  # a run of either label
-        with run_lock(lock), pytest.raises(SystemExit, match="another process; nothing moved"):
-            main([*relabel, "--why", "tiny networks"])
-    (checkpoints / "sac_tiny" / "seed0").mkdir(parents=True)  # the new label has a checkpoint of seed 0
-    with pytest.raises(SystemExit, match=r"already has runs of the same seeds; nothing moved: .*sac_tiny/seed0$"):
-        main([*relabel, "--why", "tiny networks"])
-    (checkpoints / "sac_tiny" / "seed0").rmdir()
-    (runs / "sac" / "seed1.json").write_text("{")
-    with pytest.raises(SystemExit, match=r"sac/seed1\.json: unreadable .*; nothing moved"):
-        main([*relabel, "--why", "tiny networks"])
-    assert sorted(str(path.relative_to(out)) for path in out.rglob("seed*") if ".lock" not in path.name) == before
-    (runs / "sac" / "seed1.json").unlink()  # an unfinished run's JSON may be gone: its checkpoint names its sessions
-
-    main([*relabel, "--why", "tiny networks"])
-    assert not (runs / "sac").exists() and not (checkpoints / "sac" / "seed1").exists()
-    assert sorted(path.name for path in (runs / "sac_tiny").iterdir()) == [
-        "seed0.csv",
-        "seed0.done",
-        "seed0.json",
-        "seed1.csv",
-    ]
-    assert (checkpoints / "sac_tiny" / "seed1" / "step_200.ckpt").exists()
-    info = json.loads((runs / "sac_tiny" / "seed0.json").read_text())
-    assert info["label"] == "sac_tiny" and info["relabelled"] == [{"from": "sac", "to": "sac_tiny", "why": "tiny networks"}]
-    summary = (out / "summary.md").read_text()
-    assert "| sac_tiny |" in summary and "| sac |" not in summary
-
-    # the same settings under the new name: seed 0 counts as finished, seed 1 resumes from its moved checkpoint
-    main([*arguments(out, 300, 100), *tiny, "--baseline-suffix", "_tiny"])
-    for seed in (0, 1):
-        assert evaluations(out, "sac_tiny", seed) == evaluations(tmp_path / "ref", "sac", seed)
-    info = json.loads((runs / "sac_tiny" / "seed1.json").read_text())
-    assert info["finished"] and [s["from_step"] for s in info["sessions"]] == [0, 200]
+def test_a_run_whose_settings_differ_from_its_spec_refuses_to_write(tmp_path):
+    spec = make_spec(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)), tmp_path)
+    tampered = dataclasses.replace(spec, settings={**spec.settings, "batch_size": "64"})
+    with pytest.raises(RuntimeError, match="its settings here differ from its spec's"):
+        run_one(tampered)
+    assert not tampered.csv_path.parent.exists()
 
 
-def test_a_run_started_on_a_json_with_other_settings_refuses_to_write(tmp_path):
-    # run_one checks under its lock too: runs moved into a label's folder after its command checked them
-    from sb3_diffrep.benchmark.runner import RecordedSettingsError
-
-    csv_path = tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv"
-    run = dict(env_id="Pendulum-v1", seed=0, steps=200, eval_freq=100, eval_episodes=2, csv_path=csv_path)
-    run_one(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)), **run)
-    csv_path.with_suffix(".done").unlink()
-    written = {path.name: path.read_bytes() for path in csv_path.parent.iterdir()}
-    with pytest.raises(RecordedSettingsError, match=r"sac/seed0: batch_size '32' recorded, '64' now"):
-        run_one(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=64)), **run)
-    assert {path.name: path.read_bytes() for path in csv_path.parent.iterdir()} == written
-
-
-@pytest.mark.parametrize(
-    "source, target, problem",
-    [
-        ("sac", "sac", "the same label"),
-        ("sac", "../sac", "not a folder name"),
-        ("crossq", "crossq_old", "no runs of 'crossq'"),
-    ],
-)
-def test_relabel_refuses_what_it_cannot_move(tmp_path, source, target, problem):
-    from sb3_diffrep.benchmark.relabel import RelabelError, relabel_runs
-
-    (tmp_path / "runs" / "Pendulum-v1" / "sac").mkdir(parents=True)
-    (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv").write_text("step\n")
-    with pytest.raises(RelabelError, match=re.escape(problem)):
-        relabel_runs(tmp_path, ["Pendulum-v1"], source, target, "why", tmp_path / "checkpoints")
-    assert (tmp_path / "runs" / "Pendulum-v1" / "sac" / "seed0.csv").exists()
+def test_migration_moves_old_layout_runs_to_their_digest_folder_with_the_same_summary(tmp_path):
+    sys.path.insert(0, str(Path(__file__).parents[1] / "scripts"))
+    try:
+        import migrate_results_layout
+    finally:
+        sys.path.pop(0)
+    kwargs = "dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)"
+    main([*arguments(tmp_path, 200, 0), "--algos", "sac", "--baseline-kwargs", kwargs, "--seeds", "2"])
+    main(
+        [
+            *arguments(tmp_path, 200, 0),
+            "--algos",
+            "diffrep_sac",
+            "--diffrep-kwargs",
+            TINY_DIFFREP[:-1] + ", 'representation_updates': 2}",
+        ]
+    )
+    summary = (tmp_path / "summary.md").read_text()
+    new_layout = {path.relative_to(tmp_path): path.read_bytes() for path in (tmp_path / "runs").rglob("seed*")}
+    for folder in list((tmp_path / "runs" / "Pendulum-v1").iterdir()):  # back to 0.2's layout and setting names
+        old = folder.with_name(folder.name.split("@")[0])
+        folder.rename(old)
+        for path in old.glob("seed*.json"):
+            record = json.loads(path.read_text())
+            if "representation_updates" in record["settings"]:
+                record["settings"]["feature_updates"] = record["settings"].pop("representation_updates")
+            path.write_text(json.dumps(record))
+    migrate_results_layout.main([str(tmp_path)])
+    migrated = {path.relative_to(tmp_path): path.read_bytes() for path in (tmp_path / "runs").rglob("seed*")}
+    assert migrated.keys() == new_layout.keys()
+    assert all(migrated[path] == new_layout[path] for path in migrated if path.suffix != ".json")
+    main(["--summarize", "--out", str(tmp_path)])
+    assert (tmp_path / "summary.md").read_text() == summary
+    migrate_results_layout.main([str(tmp_path)])  # nothing left to move
+    assert {path.relative_to(tmp_path) for path in (tmp_path / "runs").rglob("seed*")} == migrated.keys()
 
 
 def test_recurrent_ppo_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path, monkeypatch):
@@ -317,8 +277,8 @@ def test_recurrent_ppo_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_pa
     tiny = dict(n_steps=64, batch_size=32, n_epochs=2, policy_kwargs=dict(lstm_hidden_size=8))
     label = dataclasses.replace(POMDP_LABELS["ppo_lstm"], overrides=tiny)
     run = dict(env_id="Hopper-MaskedVel-v5", seed=0, steps=300, eval_freq=100, eval_episodes=1)
-    rows = reference_and_resumed_rows(label, run, tmp_path, monkeypatch, checkpoint_freq=128)
-    assert rows[0] == rows[1]
-    assert [row[0] for row in rows[0]] == [100, 200, 300]  # the last rollout runs to step 320: no evaluation there
-    settings = json.loads((tmp_path / "ref" / "seed0.json").read_text())["settings"]
+    reference, resumed = reference_and_resumed_rows(label, run, tmp_path, monkeypatch, checkpoint_freq=128)
+    assert rows(reference) == rows(resumed)
+    assert [row[0] for row in rows(reference)] == [100, 200, 300]  # the last rollout runs to step 320: none there
+    settings = json.loads(reference.csv_path.with_suffix(".json").read_text())["settings"]
     assert settings["frame_stack"] == "None" and settings["policy"] == "MlpLstmPolicy"

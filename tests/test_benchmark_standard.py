@@ -12,9 +12,8 @@ from stable_baselines3 import SAC
 
 from sb3_diffrep.benchmark import CSV_FIELDS, PROFILES, summarize
 from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
-from sb3_diffrep.benchmark.cli import build_parser, plan_tasks, select_labels
-from sb3_diffrep.benchmark.runner import RecordedSettingsError, prepare_run
-from sb3_diffrep.benchmark.scheduler import check_recorded_settings
+from sb3_diffrep.benchmark.cli import build_parser, plan_runs, select_labels
+from sb3_diffrep.benchmark.spec import prepare_run
 from sb3_diffrep.benchmark.stats import area_under_curve
 from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS, DiffRepSAC
 
@@ -25,23 +24,23 @@ def profile_tasks(name, *extra):
     parser = build_parser()
     args = parser.parse_args(["--profile", name, *extra])
     profile = PROFILES[name]
-    return plan_tasks(args, profile, select_labels(args, profile, parser))
+    return plan_runs(args, profile, select_labels(args, profile, parser))
 
 
 def standard_tasks(*extra):
     return profile_tasks("standard", *extra)
 
 
-def test_committed_runs_match_their_labels():
-    # every run on record in docs/results was made with its label's settings of today (runs moved between labels
-    # included); a label changed without moving its runs fails here, naming them
+def test_committed_runs_are_found_by_the_settings_of_today():
+    # every run on record in docs/results is filed under the digest of its settings: a label whose settings changed
+    # since (a new default, an edited entry) would find no finished runs here and fail, while its old runs stay
     results = Path(__file__).parents[1] / "docs" / "results"
-    tasks = standard_tasks("--out", str(results / "standard"))
-    check_recorded_settings(tasks)
-    assert sum(task.csv_path.with_suffix(".json").exists() for task in tasks) >= 56
-    quick = profile_tasks("quick", "--out", str(results / "quick"))
-    check_recorded_settings(quick)
-    assert sum(task.done for task in quick) >= 12
+    standard = standard_tasks("--out", str(results / "standard"))
+    assert sum(task.done for task in standard) >= 110
+    full_grid = ("diffrep_sac", "sac", "crossq", "diffrep_sac_loop2024", "sac_loop2024", "diffrep_sac_psi_detached")
+    assert all(task.done for task in standard if task.name in full_grid)
+    assert all(task.done for task in standard if task.name in ("diffrep_td3", "td3") and task.env_id != "Ant-v5")
+    assert sum(task.done for task in profile_tasks("quick", "--out", str(results / "quick"))) >= 12
 
 
 @pytest.mark.parametrize(
@@ -49,15 +48,14 @@ def test_committed_runs_match_their_labels():
 )
 def test_quick_ablations_with_psi_detached_can_be_rerun(name, kwargs):
     # the quick Reacher-v5 ablations were made before the shipped entry set critic_trains_psi ([bench]): --diffrep-drop
-    # gives their settings again (the library default), without it the command refuses them, naming the setting
+    # gives their settings again (the library default, so the same folder); without it they are other runs
     results = Path(__file__).parents[1] / "docs" / "results" / "quick"
     command = ["--out", str(results), "--envs", "Reacher-v5", "--algos", "diffrep_sac", "--diffrep-name", name]
     command += ["--diffrep-kwargs", kwargs]
     tasks = profile_tasks("quick", *command, "--diffrep-drop", "critic_trains_psi")
     assert all(task.done for task in tasks) and len(tasks) == 3
-    check_recorded_settings(tasks)
-    with pytest.raises(RecordedSettingsError, match="critic_trains_psi"):
-        check_recorded_settings(profile_tasks("quick", *command))
+    others = profile_tasks("quick", *command)
+    assert not any(task.done for task in others) and others[0].settings["critic_trains_psi"] == "True"
 
 
 def test_standard_profile_runs_and_budgets():
@@ -156,7 +154,7 @@ def test_run_interval_sac_counts_target_updates_over_the_run(interval):
 
 
 def write_run(out, env_id, label, seed, rows, info=None):
-    folder = out / "runs" / env_id / label
+    folder = out / "runs" / env_id / f"{label}@0123abcd"
     folder.mkdir(parents=True, exist_ok=True)
     with (folder / f"seed{seed}.csv").open("w", newline="") as handle:
         writer = csv.writer(handle)

@@ -16,7 +16,7 @@ from sb3_diffrep.benchmark import PROFILES
 from sb3_diffrep.common.algorithm import StepInputs
 from sb3_diffrep.registry import ALGORITHMS
 from sb3_diffrep.benchmark.config import zoo_entry
-from sb3_diffrep.benchmark.runner import prepare_run
+from sb3_diffrep.benchmark.spec import prepare_run
 from sb3_diffrep.checkpoint import ResumableCheckpointCallback, load_checkpoint
 from sb3_diffrep.common.rff import PreNormRFFHead
 from sb3_diffrep.diffrep_crossq import DiffRepCrossQPolicy

@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_diffrep import DiffRepTD3
 from sb3_diffrep.benchmark import PROFILES
-from sb3_diffrep.benchmark.runner import prepare_run
+from sb3_diffrep.benchmark.spec import prepare_run
 from sb3_diffrep.common.diffusion_targets import DictStateTarget, LatentTarget
 from sb3_diffrep.common.policies import DiffRepCritic
 from sb3_diffrep.diffrep_td3 import DiffRepTD3Policy

@@ -11,9 +11,9 @@ import pytest
 from sb3_diffrep.benchmark import main
 from sb3_diffrep.benchmark.executors import DaskExecutor, InProcessExecutor, ProcessPoolExecutor
 from sb3_diffrep.benchmark.profiles import Label
-from sb3_diffrep.benchmark.scheduler import RunTask
+from sb3_diffrep.benchmark.spec import RunSpec
 from tests.helpers import TINY_POLICY_KWARGS
-from tests.test_benchmark_resume import TINY_BASELINE, arguments, evaluations
+from tests.test_benchmark_resume import TINY_BASELINE, arguments, evaluations, make_spec
 
 distributed = pytest.importorskip("distributed")  # the [cluster] extra; installed with [tests], so CI runs these
 
@@ -32,9 +32,9 @@ def test_scheduler_needs_the_dask_executor(tmp_path):
         main([*arguments(tmp_path, 200, 0), "--algos", "sac", "--scheduler", "tcp://127.0.0.1:1"])
 
 
-def _task(out, checkpoint_freq: int) -> RunTask:
+def _task(out, checkpoint_freq: int) -> RunSpec:
     label = Label("diffrep_sac", overrides=dict(policy_kwargs=TINY_POLICY_KWARGS, batch_size=32, n_noise_levels=100))
-    return RunTask("diffrep_sac", label, "Pendulum-v1", 0, 600, 100, 2, out, out / "checkpoints", checkpoint_freq)
+    return make_spec(label, out, steps=600, checkpoint_freq=checkpoint_freq)
 
 
 def test_a_run_lost_with_its_dask_worker_resumes_from_its_checkpoint(tmp_path):
@@ -75,7 +75,7 @@ def test_a_run_lost_with_its_dask_worker_resumes_from_its_checkpoint(tmp_path):
 
 def test_the_process_pool_retries_the_runs_of_a_dead_worker(tmp_path, monkeypatch):
     """A worker that dies breaks the standard library's pool: its runs are tried again in a new pool."""
-    task = RunTask("sac", Label("sac"), "Pendulum-v1", 0, 200, 100, 2, tmp_path, tmp_path / "checkpoints", 0)
+    task = make_spec(Label("sac"), tmp_path)
     monkeypatch.setattr("sb3_diffrep.benchmark.executors.execute", _die_once)
     os.environ["SB3_DIFFREP_TEST_MARKER"] = str(tmp_path / "died")
     try:

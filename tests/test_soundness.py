@@ -361,8 +361,9 @@ def test_load_model_saved_by_0_2(name, algorithm):
     model.policy.set_training_mode(False)
     q_values = th.cat(model.critic(th.as_tensor(obs), th.as_tensor(actions)), 1).detach().numpy()
     np.testing.assert_allclose(q_values, np.load(DATA / f"{name}_q.npy"), rtol=1e-5, atol=1e-6)  # CPU rounding
-    # 0.2 saved the update count as feature_updates (1 in both fixtures): it is read under its name now
-    assert model.representation_updates == 1 and "feature_updates" not in model.__dict__
+    # 0.2 saved the update count as feature_updates (2 for DiffRepSAC's fixture, 1 for DiffRepCrossQ's): read under
+    # its name of today, the saved value over the default (1)
+    assert model.representation_updates == (2 if algorithm is DiffRepSAC else 1) and "feature_updates" not in model.__dict__
     model.learn(60, reset_num_timesteps=False)
 
 

@@ -1,30 +1,22 @@
 """
-Side-by-side benchmark of DiffRepSAC against SB3 SAC, TQC and CrossQ (``python -m sb3_diffrep.benchmark --help``).
+Campaigns of the Diff-SR algorithms against SB3 and sb3-contrib baselines (``python -m sb3_diffrep.benchmark --help``).
 
-One concern per module:
-
-* :mod:`~sb3_diffrep.benchmark.profiles`: named configurations (labels, tasks, budgets, seeds, evaluation);
-* :mod:`~sb3_diffrep.benchmark.algorithms`: the algorithms by name, and the SAC control ``RunIntervalSAC``;
-* :mod:`~sb3_diffrep.benchmark.config`: zoo YAML entry → constructor keyword arguments and env settings;
-* :mod:`~sb3_diffrep.benchmark.envs`: the training and evaluation envs;
-* :mod:`~sb3_diffrep.benchmark.recorder`: the evaluation callback, the run CSV and its reader;
-* :mod:`~sb3_diffrep.benchmark.resume`: mid-run checkpoints (model, buffer, RNGs, both envs, the recorder);
-* :mod:`~sb3_diffrep.benchmark.runinfo`: each run's ``seed<k>.json`` (commits, versions, settings);
-* :mod:`~sb3_diffrep.benchmark.runner`: one (label, env, seed) run, resumed from its checkpoint if it has one;
-* :mod:`~sb3_diffrep.benchmark.relabel`: moving a label's runs to another label;
-* :mod:`~sb3_diffrep.benchmark.scheduler`: the runs of a command, in this process or ``--jobs`` worker processes;
-* :mod:`~sb3_diffrep.benchmark.stats`: statistics over seeds;
-* :mod:`~sb3_diffrep.benchmark.summary`: the markdown summary and the plots;
-* :mod:`~sb3_diffrep.benchmark.throughput`: env steps/s side by side;
-* :mod:`~sb3_diffrep.benchmark.cli`: the command line.
+A run's way through the package: a campaign (:mod:`~sb3_diffrep.benchmark.profiles`, options of
+:mod:`~sb3_diffrep.benchmark.cli`) → run specs (:mod:`~sb3_diffrep.benchmark.spec`: zoo entry by
+:mod:`~sb3_diffrep.benchmark.config`, settings, digest) → an executor (:mod:`~sb3_diffrep.benchmark.executors`: this
+process, a process pool, dask.distributed) → one run (:mod:`~sb3_diffrep.benchmark.runner`: build, train, evaluate,
+checkpoint with :mod:`~sb3_diffrep.benchmark.resume`) → records on disk (:mod:`~sb3_diffrep.benchmark.records`) →
+the summary (:mod:`~sb3_diffrep.benchmark.summary`, :mod:`~sb3_diffrep.benchmark.stats`).
+:mod:`~sb3_diffrep.benchmark.throughput` times env steps/s side by side.
 """
 
 from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
 from sb3_diffrep.benchmark.cli import main
 from sb3_diffrep.benchmark.config import evaluate_kwargs, merge_kwargs, zoo_entry
 from sb3_diffrep.benchmark.profiles import PROFILES, Label, Profile
-from sb3_diffrep.benchmark.recorder import CSV_FIELDS, load_runs
+from sb3_diffrep.benchmark.records import CSV_FIELDS, load_results
 from sb3_diffrep.benchmark.runner import run_one
+from sb3_diffrep.benchmark.spec import RunSpec, prepare_run, run_digest
 from sb3_diffrep.benchmark.stats import interquartile_mean_ci
 from sb3_diffrep.benchmark.summary import summarize
 from sb3_diffrep.benchmark.throughput import throughput
@@ -37,11 +29,14 @@ __all__ = [
     "Label",
     "Profile",
     "RunIntervalSAC",
+    "RunSpec",
     "evaluate_kwargs",
     "interquartile_mean_ci",
-    "load_runs",
+    "load_results",
     "main",
     "merge_kwargs",
+    "prepare_run",
+    "run_digest",
     "run_one",
     "summarize",
     "throughput",

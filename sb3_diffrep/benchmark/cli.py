@@ -1,47 +1,27 @@
 """
 Side-by-side benchmark of the Diff-SR algorithms against SB3 SAC, TD3, TQC and CrossQ (and RecurrentPPO on POMDPs).
 
-Every algorithm runs under the same protocol: a separate evaluation env (seeded apart from the training env),
-deterministic evaluation episodes every ``--eval-freq`` env steps, the same seeds and the same env kwargs.
-DiffRepSAC takes its shipped zoo entry (``zoo_hyperparams/diffrep_sac.yml``); the baselines take rl_zoo3's own
-entry for the task (the entry of the newest earlier version when the zoo has none for the id: ``-v4`` for a MuJoCo
-``-v5`` task, ``-v1`` for ``FetchReach-v4``; else ``default``). Entries are read by rl_zoo3's own preprocessing
-(``policy``, ``normalize``, ``replay_buffer_class`` such as HER, ``env_wrapper``, ``frame_stack``, action noise,
-``lin_`` schedules); the task definition (``env_kwargs``, ``frame_stack``, ``env_wrapper``) of the shipped entry
-applies to every algorithm.
+Every algorithm runs under one protocol: a separate evaluation env (seeded apart), deterministic evaluation episodes
+every ``--eval-freq`` env steps and at the last step, the same seeds and the same task definition (``env_kwargs``,
+``frame_stack``, ``env_wrapper`` of the shipped ``diffrep_sac`` entry). The Diff-SR algorithms take their shipped zoo
+entries, the baselines rl_zoo3's (the newest earlier version's for a ``-v5`` task), read by rl_zoo3's own preprocessing.
 
     python -m sb3_diffrep.benchmark --algos diffrep_sac sac --envs Pendulum-v1 --steps 5000 --seeds 3 --out bench
     python -m sb3_diffrep.benchmark --profile quick --out bench          # about an hour on a 2-core CPU
-    python -m sb3_diffrep.benchmark --profile paper --out bench_paper    # the paper's protocol, for GPUs/clusters
-    python -m sb3_diffrep.benchmark --throughput --envs HalfCheetah-v5 --steps 300
-    python -m sb3_diffrep.benchmark --profile standard --labels diffrep_sac sac --envs Hopper-v5 --out bench
-
-Outputs under ``--out``: ``runs/<env>/<algo>/seed<k>.csv`` (step, eval return mean/std, wall time, env steps/s,
-peak memory, success rate), ``curves_<env>.png`` (mean ± std over seeds, against env steps),
-``curves_<env>_wallclock.png`` (against wall-clock time) and ``summary.md`` (see :mod:`~sb3_diffrep.benchmark.summary`;
-every env and label with runs in the folder, so a command on a subset keeps the others' sections).
-Each run also writes ``seed<k>.json`` (the commit it ran on, versions, effective settings). Runs that finished are
-skipped when the command is run again; a run that was interrupted (even by ``kill -9``) continues from its last
-checkpoint (every ``--checkpoint-freq`` env steps, in ``--checkpoint-dir``) and writes the same evaluations as an
-uninterrupted run. ``--jobs N`` runs N runs at a time in worker processes (one torch thread each by default);
-``--executor dask`` runs them on dask.distributed instead (:mod:`~sb3_diffrep.benchmark.executors`): a
-``LocalCluster`` of N workers on 127.0.0.1, or with ``--scheduler ADDRESS`` any running cluster (a run lost with its
-worker is rescheduled and resumes from its checkpoint: put ``--checkpoint-dir`` on a path every worker sees).
-``--device cuda`` builds every model on the GPU (not a setting of the run: a run may resume on another device).
-For short budgets the warm-up (``learning_starts``) of every algorithm is capped at a quarter of the run.
-
-    python -m sb3_diffrep.benchmark --profile standard --jobs 2 --out docs/results/standard   # MuJoCo suite, CrossQ
+    python -m sb3_diffrep.benchmark --profile standard --jobs 2 --out docs/results/standard   # MuJoCo suite
     python -m sb3_diffrep.benchmark --profile pomdp --seed 1 --out bench_pomdp   # only seed 1 (split a campaign)
     python -m sb3_diffrep.benchmark --profile standard --executor dask --scheduler tcp://10.0.0.5:8786 \
         --checkpoint-dir /shared/checkpoints --device cuda --out /shared/bench   # on a running dask cluster
     python -m sb3_diffrep.benchmark --profile pomdp --summarize --out bench_pomdp --reference docs/results/standard
+    python -m sb3_diffrep.benchmark --throughput --envs HalfCheetah-v5 --steps 300
 
-``--seed S [S ...]`` runs exactly those seeds (``--seeds K``: ``0 .. K-1``), so that machines can share a campaign and
-their folders be merged; ``--summarize`` writes ``summary.md`` and the curves from the runs on disk and runs nothing
-(each file is written whole, to a temporary file renamed over it). Options are never abbreviated.
-
-When a label's meaning changes, ``--relabel FROM TO --envs ... --why ...`` moves its runs to a label of their own
-(:mod:`~sb3_diffrep.benchmark.relabel`); a command refuses runs on record made with other settings than their label's.
+A run is filed by its settings: ``<out>/runs/<env>/<label>@<digest8>/seed<k>.{csv,json,done}``
+(:mod:`~sb3_diffrep.benchmark.spec`), so a label whose meaning changes never mixes with its runs on record. Finished
+runs are skipped when a command is run again; an interrupted run (even by ``kill -9``) continues from its last
+checkpoint (every ``--checkpoint-freq`` env steps, in ``--checkpoint-dir``) and writes the evaluations of an
+uninterrupted run. ``--seed S [S ...]`` runs exactly those seeds (``--seeds K``: ``0 .. K-1``); options are never
+abbreviated. A campaign ends with ``summary.md`` and the curves of ``--out``; ``--summarize`` writes them from the runs
+on disk alone (:mod:`~sb3_diffrep.benchmark.summary`).
 """
 
 from __future__ import annotations
@@ -56,10 +36,8 @@ import torch as th
 from sb3_diffrep.registry import ALGORITHMS
 from sb3_diffrep.benchmark.config import evaluate_kwargs
 from sb3_diffrep.benchmark.profiles import AD_HOC_PROFILE, PROFILES, Label, Profile
-from sb3_diffrep.benchmark.relabel import RelabelError, relabel_runs
-from sb3_diffrep.benchmark.runner import RecordedSettingsError, RunLockedError
-from sb3_diffrep.benchmark.executors import EXECUTORS, DaskExecutor, Executor, InProcessExecutor, ProcessPoolExecutor
-from sb3_diffrep.benchmark.scheduler import RunTask, run_tasks
+from sb3_diffrep.benchmark.executors import EXECUTORS, DaskExecutor, Executor, InProcessExecutor, ProcessPoolExecutor, run_all
+from sb3_diffrep.benchmark.spec import RunSpec, run_settings
 from sb3_diffrep.benchmark.summary import envs_on_record, summarize
 from sb3_diffrep.benchmark.throughput import throughput
 
@@ -115,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_mode_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments of the modes other than running a campaign: throughput, relabelling, summaries, comparisons."""
+    """The arguments of the modes other than running a campaign: throughput and ad-hoc labels."""
     parser.add_argument("--throughput", action="store_true", help="measure env steps/s side by side instead")
     parser.add_argument("--warmup", type=int, default=300, help="throughput mode: untimed env steps first")
     parser.add_argument("--rounds", type=int, default=3, help="throughput mode: alternating rounds")
@@ -153,14 +131,6 @@ def _add_mode_arguments(parser: argparse.ArgumentParser) -> None:
         "\"dict(ent_coef='auto_0.1', target_update_interval=2, learning_starts=25000)\"",
     )
     parser.add_argument("--baseline-suffix", default="", help="appended to the baselines' labels (e.g. _loop2024)")
-    parser.add_argument(
-        "--relabel",
-        nargs=2,
-        metavar=("FROM", "TO"),
-        help="move the runs of label FROM on --envs to label TO (results and checkpoints; each seed<k>.json records "
-        "the move and --why), then rewrite the summary; nothing runs",
-    )
-    parser.add_argument("--why", default="", help="with --relabel: why the runs move (recorded in each seed<k>.json)")
 
 
 def select_labels(args: argparse.Namespace, profile: Profile, parser: argparse.ArgumentParser) -> dict[str, Label]:
@@ -203,35 +173,42 @@ def select_labels(args: argparse.Namespace, profile: Profile, parser: argparse.A
     }
 
 
-def plan_tasks(args: argparse.Namespace, profile: Profile, labels: dict[str, Label]) -> list[RunTask]:
+def plan_runs(args: argparse.Namespace, profile: Profile, labels: dict[str, Label]) -> list[RunSpec]:
     """
     :return: The runs: every (env, label, seed) the profile runs (an env given with ``--envs`` that is not in the
-        profile runs every label), with the profile's budget of (env, label) unless ``--steps`` is given
+        profile runs every label), with the profile's budget of (env, label) unless ``--steps`` is given; the settings
+        of each (env, label) are prepared once (its envs made and closed)
+    :raises SystemExit: If a label cannot be prepared on an env (naming both and why)
     """
     out, checkpoints = Path(args.out), checkpoint_root(args)
-    tasks = []
+    specs = []
     for env_id in args.envs or list(profile.envs):
         for name, label in labels.items():
-            budget = profile.budget(name, env_id) if env_id in profile.envs else _DEFAULT_STEPS
+            budget = args.steps or (profile.budget(name, env_id) if env_id in profile.envs else _DEFAULT_STEPS)
             if budget is None:
                 continue
-            for seed in seeds(args, profile):
-                tasks.append(
-                    RunTask(
-                        name,
-                        label,
-                        env_id,
-                        seed,
-                        args.steps or budget,
-                        args.eval_freq or profile.eval_freq,
-                        args.eval_episodes or profile.eval_episodes,
-                        out,
-                        checkpoints,
-                        args.checkpoint_freq,
-                        device=args.device,
-                    )
+            try:
+                settings = run_settings(label, env_id, budget)
+            except Exception as error:
+                raise SystemExit(f"{name} on {env_id}: cannot be prepared ({type(error).__name__}: {error})") from error
+            evaluation = (args.eval_freq or profile.eval_freq, args.eval_episodes or profile.eval_episodes)
+            specs += [
+                RunSpec(
+                    name,
+                    label,
+                    env_id,
+                    seed,
+                    budget,
+                    *evaluation,
+                    settings,
+                    out,
+                    checkpoints,
+                    args.checkpoint_freq,
+                    args.device,
                 )
-    return tasks
+                for seed in seeds(args, profile)
+            ]
+    return specs
 
 
 def seeds(args: argparse.Namespace, profile: Profile) -> list[int]:
@@ -239,33 +216,6 @@ def seeds(args: argparse.Namespace, profile: Profile) -> list[int]:
     if args.seed:
         return list(dict.fromkeys(args.seed))
     return list(range(args.seeds if args.seeds is not None else profile.seeds))
-
-
-def relabel(args: argparse.Namespace, profile: Profile, parser: argparse.ArgumentParser) -> None:
-    """
-    ``--relabel FROM TO`` (with ``--envs`` and ``--why``): move the runs of every env
-    (:func:`~sb3_diffrep.benchmark.relabel.relabel_runs`: all or none), then rewrite ``summary.md`` with every env on
-    record.
-
-    :raises SystemExit: If ``--envs`` is missing, an option that selects runs is given (the whole label moves), or the
-        runs cannot be moved (naming why; nothing has moved)
-    """
-    if not args.envs:
-        parser.error("--relabel moves the runs of --envs: give them")
-    selecting = [name for name in ("algos", "labels", "seeds", "steps") if getattr(args, name) is not None]
-    if selecting:
-        parser.error(f"--relabel moves every run of the label on --envs: --{', --'.join(selecting)} do not apply")
-    out = Path(args.out)
-    try:
-        source, target = args.relabel
-        moved = relabel_runs(out, args.envs, source, target, args.why, checkpoint_root(args))
-    except (RelabelError, RunLockedError) as error:
-        raise SystemExit(str(error)) from None
-    print("\n".join(moved))
-    summarize(
-        out, envs_on_record(out, [], list(profile.envs)), list(profile.labels or profile.algos), args.window or profile.window
-    )
-    print(f"rewrote {out / 'summary.md'}")
 
 
 def checkpoint_root(args: argparse.Namespace) -> Path:
@@ -309,11 +259,6 @@ def main(argv: list[str] | None = None) -> None:
         print(throughput(algos, envs, steps, args.warmup, args.rounds, evaluate_kwargs(args.diffrep_kwargs), compare))
         return
     profile = PROFILES[args.profile] if args.profile else AD_HOC_PROFILE
-    if args.relabel:
-        relabel(args, profile, parser)
-        return
-    if args.why:
-        parser.error("--why goes with --relabel")
     if args.seed is not None and args.seeds is not None:
         parser.error("give --seed S [S ...] (these seeds) or --seeds K (0 .. K-1), not both")
     if args.seed is not None and any(seed < 0 for seed in args.seed):
@@ -329,13 +274,10 @@ def main(argv: list[str] | None = None) -> None:
     if not (args.envs or profile.envs):
         parser.error("give --envs or --profile")
     labels = select_labels(args, profile, parser)
-    tasks = plan_tasks(args, profile, labels)
-    try:
-        problems = run_tasks(tasks, make_executor(args, parser))
-    except RecordedSettingsError as error:
-        raise SystemExit(str(error)) from None
+    specs = plan_runs(args, profile, labels)
+    problems = run_all(specs, make_executor(args, parser))
     # Every env and label on record in the folder, the profile's in its order: a command on a subset keeps the rest.
-    envs = envs_on_record(Path(args.out), [task.env_id for task in tasks], list(profile.envs))
+    envs = envs_on_record(Path(args.out), [spec.env_id for spec in specs], list(profile.envs))
     print(
         summarize(
             Path(args.out),

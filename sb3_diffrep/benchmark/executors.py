@@ -1,19 +1,16 @@
 """
-Where the runs of a benchmark run: an :class:`Executor` takes the run tasks and yields each one's outcome as it ends.
+Where the runs of a campaign run: an :class:`Executor` takes run specs and yields each one's outcome as it ends
+(:func:`run_all` reports them).
 
 - :class:`InProcessExecutor`: one after the other in this process (``--jobs 1``, the default).
-- :class:`ProcessPoolExecutor`: the standard library's process pool, ``--jobs N`` runs at a time, each in a fresh
-  spawned worker process (one run per process: the peak-memory column is the run's own) with its own torch threads.
-  A worker that dies (killed, out of memory) breaks the pool; its runs are retried in a new pool, from their last
-  checkpoint, up to ``max_retries`` times.
-- :class:`DaskExecutor`: dask.distributed (``--executor dask``): a ``LocalCluster`` of ``--jobs`` single-threaded
-  worker processes bound to 127.0.0.1 (no dashboard), or the running cluster at ``--scheduler ADDRESS`` (any
-  deployment: dask-jobqueue's ``SLURMCluster``, Kubernetes, a hand-started scheduler). A run lost with its worker is
-  rescheduled by dask's scheduler (up to ``distributed.scheduler.allowed-failures`` worker deaths) and continues
-  from its last checkpoint, which must then be on a path every worker sees (``--checkpoint-dir``).
+- :class:`ProcessPoolExecutor`: the standard library's process pool, ``--jobs N`` runs at a time, one fresh spawned
+  process per run; the runs of a worker that died are retried in a new pool, from their last checkpoint.
+- :class:`DaskExecutor`: dask.distributed (``--executor dask``), a ``LocalCluster`` on 127.0.0.1 or the running
+  cluster at ``--scheduler``; dask's scheduler reschedules a run lost with its worker (up to
+  ``distributed.scheduler.allowed-failures`` times), which resumes from its checkpoint (on a path every worker sees).
 
-A run's outcome: ``("done", seconds)``, ``("finished", text)`` (by another process meanwhile), ``("locked", text)``
-(being run by another process) or ``("error", traceback)``. Errors a run raises are outcomes, not exceptions.
+An outcome: ``("done", seconds)``, ``("finished", text)`` (by another process meanwhile), ``("locked", text)`` (being
+run by another process) or ``("error", traceback)``: errors a run raises are outcomes, not exceptions.
 """
 
 from __future__ import annotations
@@ -28,16 +25,14 @@ import traceback
 import uuid
 from collections.abc import Generator, Iterator
 from concurrent.futures.process import BrokenProcessPool
-from typing import TYPE_CHECKING, Any, Protocol
+import sys
+import time
+from typing import Any, Protocol
 
 import torch as th
 
-from sb3_diffrep.benchmark.runner import RunFinishedError, RunLockedError
-
-if TYPE_CHECKING:
-    from sb3_diffrep.benchmark.scheduler import RunTask
-
-__all__ = ["EXECUTORS", "DaskExecutor", "Executor", "InProcessExecutor", "Outcome", "ProcessPoolExecutor", "execute"]
+from sb3_diffrep.benchmark.runner import RunFinishedError, RunLockedError, run_one
+from sb3_diffrep.benchmark.spec import RunSpec
 
 #: ``(status, value)``: see the module docstring.
 Outcome = tuple[str, Any]
@@ -45,18 +40,20 @@ Outcome = tuple[str, Any]
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def execute(task: RunTask, threads: int = 0) -> Outcome:
+def execute(spec: RunSpec, threads: int = 0) -> Outcome:
     """
-    Run one task where this is called (this process, a pool worker, a dask worker).
+    Run one spec where this is called (this process, a pool worker, a dask worker).
 
-    :param task: The run
+    :param spec: The run
     :param threads: torch threads (0: leave torch's setting)
     :return: Its outcome
     """
     if threads > 0:
         th.set_num_threads(threads)
+    start = time.perf_counter()
     try:
-        return "done", task.run()
+        run_one(spec)
+        return "done", time.perf_counter() - start
     except RunFinishedError as error:
         return "finished", str(error)
     except RunLockedError as error:
@@ -66,17 +63,17 @@ def execute(task: RunTask, threads: int = 0) -> Outcome:
 
 
 class Executor(Protocol):
-    """Runs tasks and yields ``(task, outcome)`` as each ends (in any order)."""
+    """Runs specs and yields ``(spec, outcome)`` as each ends (in any order)."""
 
-    def map(self, tasks: list[RunTask]) -> Iterator[tuple[RunTask, Outcome]]: ...
+    def map(self, specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]: ...
 
 
 class InProcessExecutor:
     """One run after the other, in this process (torch's threads as the command set them)."""
 
-    def map(self, tasks: list[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
-        for task in tasks:
-            yield task, execute(task)
+    def map(self, specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]:
+        for spec in specs:
+            yield spec, execute(spec)
 
 
 def _init_pool_worker(parent: int) -> None:
@@ -105,15 +102,15 @@ class ProcessPoolExecutor:
     def __init__(self, jobs: int, threads: int = 1, max_retries: int = 2) -> None:
         self.jobs, self.threads, self.max_retries = jobs, threads, max_retries
 
-    def map(self, tasks: list[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
-        attempts = dict.fromkeys(range(len(tasks)), 0)
-        pending = list(range(len(tasks)))
+    def map(self, specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]:
+        attempts = dict.fromkeys(range(len(specs)), 0)
+        pending = list(range(len(specs)))
         while pending:
-            pending = yield from self._round(tasks, pending, attempts)
+            pending = yield from self._round(specs, pending, attempts)
 
     def _round(
-        self, tasks: list[RunTask], pending: list[int], attempts: dict[int, int]
-    ) -> Generator[tuple[RunTask, Outcome], None, list[int]]:
+        self, specs: list[RunSpec], pending: list[int], attempts: dict[int, int]
+    ) -> Generator[tuple[RunSpec, Outcome], None, list[int]]:
         """
         Run ``pending`` in one pool until it ends or breaks.
 
@@ -129,7 +126,7 @@ class ProcessPoolExecutor:
         )
         finished = False
         try:
-            futures = {pool.submit(execute, tasks[i], self.threads): i for i in pending}
+            futures = {pool.submit(execute, specs[i], self.threads): i for i in pending}
             started: set[int] = set()
             broken: list[int] = []
             waiting = set(futures)
@@ -142,7 +139,7 @@ class ProcessPoolExecutor:
                     except BrokenProcessPool:  # a worker died: every run still in the pool is lost with it
                         broken.append(futures[future])
                         continue
-                    yield tasks[futures[future]], outcome
+                    yield specs[futures[future]], outcome
             finished = True
         finally:
             if finished:
@@ -156,7 +153,7 @@ class ProcessPoolExecutor:
         for i in sorted(broken):
             attempts[i] += i in charged
             if attempts[i] > self.max_retries:
-                yield tasks[i], ("error", f"its worker process died ({attempts[i]} tries)")
+                yield specs[i], ("error", f"its worker process died ({attempts[i]} tries)")
             else:
                 lost.append(i)
         return lost
@@ -194,7 +191,7 @@ class DaskExecutor:
         )
         return Client(cluster), cluster
 
-    def map(self, tasks: list[RunTask]) -> Iterator[tuple[RunTask, Outcome]]:
+    def map(self, specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]:
         from distributed import as_completed
 
         client, cluster = self.connect()
@@ -203,16 +200,16 @@ class DaskExecutor:
         try:
             futures = {
                 client.submit(
-                    execute, task, self.threads, key=f"run-{campaign}-{i}-{task.env_id}-{task.name}-{task.seed}"
-                ): task
-                for i, task in enumerate(tasks)
+                    execute, spec, self.threads, key=f"run-{campaign}-{i}-{spec.env_id}-{spec.name}-{spec.seed}"
+                ): spec
+                for i, spec in enumerate(specs)
             }
             for future in as_completed(futures):
-                task = futures[future]
+                spec = futures[future]
                 try:
-                    yield task, future.result()
+                    yield spec, future.result()
                 except Exception as error:  # KilledWorker: its workers died more often than the scheduler allows
-                    yield task, ("error", f"{type(error).__name__}: {error}")
+                    yield spec, ("error", f"{type(error).__name__}: {error}")
         finally:
             client.close()
             if cluster is not None:
@@ -221,3 +218,29 @@ class DaskExecutor:
 
 #: The ``--executor`` choices.
 EXECUTORS = ("process", "dask")
+
+
+def run_all(specs: list[RunSpec], executor: Executor | None = None) -> list[str]:
+    """
+    Run the specs that have not finished (a run with a checkpoint resumes from it), printing each outcome.
+
+    :param specs: The runs
+    :param executor: Where they run (``None``: one after the other here)
+    :return: One line per run that failed or is being run by another process (``KeyboardInterrupt`` stops everything)
+    """
+    todo = [spec for spec in specs if not spec.done]
+    executor = executor or InProcessExecutor()
+    print(
+        f"{len(specs) - len(todo)} of {len(specs)} runs already finished; {len(todo)} to run ({type(executor).__name__})",
+        flush=True,
+    )
+    problems: list[str] = []
+    for i, (spec, (status, value)) in enumerate(executor.map(todo), 1):
+        if status == "locked":
+            problems.append(f"{spec}: being run by another process")
+        elif status == "error":
+            problems.append(f"{spec}: {value.strip().splitlines()[-1]}")
+            print(value, file=sys.stderr, flush=True)
+        texts = {"done": f"done in {value:.0f} s" if status == "done" else "", "finished": "finished by another process"}
+        print(f"[{i}/{len(todo)}] {spec}: {texts.get(status, status.upper())}", flush=True)
+    return problems

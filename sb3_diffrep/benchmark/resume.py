@@ -31,7 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_diffrep.benchmark.recorder import EvalRecorder
+from sb3_diffrep.benchmark.records import EvalRecorder
 from sb3_diffrep.checkpoint import capture_env_state, load_checkpoint, read_checkpoint, restore_env_state, save_checkpoint
 from sb3_diffrep.checkpoint.archive import write_atomically
 
@@ -61,7 +61,7 @@ def save_run_checkpoint(
     :param model: The model
     :param recorder: The run's recorder (its evaluation env and state are saved with the model)
     :param keep_last: Checkpoints kept
-    :param sessions: The sessions of the run's ``seed<k>.json`` (:class:`~sb3_diffrep.benchmark.runinfo.RunInfo`)
+    :param sessions: The sessions of the run's ``seed<k>.json`` (:class:`~sb3_diffrep.benchmark.records.RunRecord`)
     :return: The ``.ckpt`` written
     """
     folder.mkdir(parents=True, exist_ok=True)

@@ -34,6 +34,7 @@ without reference runs that reach that step, or whose reference mean is not posi
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
@@ -41,8 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_diffrep.benchmark.recorder import load_runs
-from sb3_diffrep.benchmark.runinfo import finished_run_infos
+from sb3_diffrep.benchmark.records import CSV_FIELDS, load_results, read_record
 from sb3_diffrep.benchmark.stats import (
     area_under_curve,
     interquartile_mean,
@@ -61,12 +61,33 @@ _TABLE_HEADER = [
 _WALL_CLOCK_NOTE = "wall-clock curves compare algorithms only if every run had a CPU core to itself"
 
 
-def _labels_found(out: Path, env_id: str, algos: list[str]) -> list[str]:
-    """:return: ``algos``, then the other labels found under ``runs/<env>/`` (e.g. from an earlier command)"""
-    folder = out / "runs" / env_id
-    if not folder.exists():
-        return list(algos)
-    return [*algos, *sorted(path.name for path in folder.iterdir() if path.is_dir() and path.name not in algos)]
+def finished_runs(
+    out: Path, env_id: str, first: Sequence[str] = ()
+) -> dict[str, tuple[list[np.ndarray], list[dict[str, Any]]]]:
+    """
+    :param out: Results folder
+    :param env_id: Gymnasium id
+    :param first: Labels to report first, in this order; the others follow in alphabetical order
+    :return: Name → (the evaluations of each finished seed, in seed order; their ``seed<k>.json``), one entry per run
+        folder: named by its label, or ``<label>@<digest8>`` where runs of the label with other settings are on record
+    """
+    table = load_results(out, [env_id])
+    labels = dict(zip(table["folder"], table["label"], strict=True))
+    counts = Counter(labels.values())
+
+    def order(folder: str) -> tuple[int, str]:
+        return (list(first).index(labels[folder]) if labels[folder] in first else len(first), folder)
+
+    found = {}
+    for folder in sorted(labels, key=order):
+        rows = table[table["folder"] == folder]
+        runs = [frame[CSV_FIELDS].to_records(index=False) for _, frame in rows.groupby("seed", sort=True)]
+        paths = [out / "runs" / env_id / folder / f"seed{seed}.json" for seed in sorted(set(rows["seed"]))]
+        found[labels[folder] if counts[labels[folder]] == 1 else folder] = (
+            runs,
+            [read_record(p) for p in paths if p.exists()],
+        )
+    return found
 
 
 def _common(runs: list[np.ndarray], field: str) -> tuple[np.ndarray, np.ndarray]:
@@ -175,12 +196,13 @@ def _settings_section(infos_by_label: dict[str, list[dict[str, Any]]]) -> list[s
 
 def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any) -> list[str]:
     """The markdown of one env (and its two plots)."""
-    runs_by_label = {label: runs for label in _labels_found(out, env_id, algos) if (runs := load_runs(out, env_id, label))}
+    found = finished_runs(out, env_id, algos)
+    runs_by_label = {label: runs for label, (runs, _) in found.items()}
     speeds = {label: float(np.mean([run["env_steps_per_s"][-1] for run in runs])) for label, runs in runs_by_label.items()}
     sac_final = None
     if "sac" in runs_by_label:
         sac_final = float(interquartile_mean(np.array([run["eval_return_mean"][-1] for run in runs_by_label["sac"]])))
-    infos_by_label = {label: finished_run_infos(out / "runs" / env_id / label) for label in runs_by_label}
+    infos_by_label = {label: records for label, (_, records) in found.items()}
     lines = [f"## {env_id}", "", *_TABLE_HEADER]
     lines += [
         _row(label, runs, window, sac_final, speeds, _warmup(infos_by_label[label])) for label, runs in runs_by_label.items()
@@ -232,10 +254,9 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
         base = base_env_id(env_id)
         if base == env_id:
             continue
-        for label in _labels_found(out, env_id, algos):
-            masked, full = load_runs(out, env_id, label), load_runs(reference, base, label)
-            if not masked:
-                continue
+        observed_runs = finished_runs(reference, base)
+        for label, (masked, _) in finished_runs(out, env_id, algos).items():
+            full = observed_runs.get(label, ([], []))[0]
             step = min(int(run["step"][-1]) for run in masked)
             full = [run for run in full if run["step"][-1] >= step]
             observed = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in full])

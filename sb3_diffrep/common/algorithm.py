@@ -46,7 +46,7 @@ from sb3_diffrep.common.buffers import OneStepNStepReplayBuffer
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin
 from sb3_diffrep.common.representation_learner import RepresentationLearner
-from sb3_diffrep.common.settings import RENAMED_SETTINGS, DiffRepSettings, upgrade_policy_kwargs, upgrade_setting_names
+from sb3_diffrep.common.settings import RENAMED_SETTINGS, DiffRepSettings, upgrade_policy_kwargs
 from sb3_diffrep.common.validation import check_bool
 
 __all__ = ["DiffRepAlgorithm", "FiniteCheckingBuffer", "StepInputs", "frozen"]
@@ -187,9 +187,9 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         # Models saved by 0.1 kept the schedule's name apart from the (unsaved) schedule object; models saved by 0.2
         # kept the representation lr schedule on the model (the learner holds it now). The one place old names map.
         self.noise_schedule = self.__dict__.pop("noise_schedule_name", self.noise_schedule)
-        self.__dict__.update(upgrade_setting_names(self.__dict__, warn=False))  # feature_updates (0.2)
-        for old in RENAMED_SETTINGS:
-            self.__dict__.pop(old, None)
+        for old, new in RENAMED_SETTINGS.items():  # feature_updates (0.2): the saved value wins over the default
+            if old in self.__dict__:
+                setattr(self, new, self.__dict__.pop(old))
         self.policy_kwargs = upgrade_policy_kwargs(self.policy_kwargs)  # feature_dim (0.1) -> psi_dim
         self.__dict__.pop("representation_lr_schedule", None)
         self._detect_frame_stack()

@@ -1,0 +1,264 @@
+"""
+A run's records on disk, and their readers: ``seed<k>.csv`` (one row per evaluation, written by
+:class:`EvalRecorder`), ``seed<k>.json`` (:class:`RunRecord`: the run's identity, the commit and versions of every
+session, finished or not) and ``seed<k>.done`` (the run finished); :func:`load_results` reads every finished run of a
+results folder into one table.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import platform
+import resource
+import subprocess
+import time
+from collections.abc import Iterator
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
+
+from sb3_diffrep.checkpoint.archive import write_atomically
+
+#: The columns of a run's CSV.
+CSV_FIELDS = [
+    "step",
+    "eval_return_mean",
+    "eval_return_std",
+    "wall_time_s",
+    "env_steps_per_s",
+    "peak_memory_mb",
+    "eval_success_rate",
+]
+
+
+class EvalRecorder(BaseCallback):
+    """
+    Deterministic evaluation every ``eval_freq`` steps and at the last step of the run (once, also when the run
+    length is not a multiple of ``eval_freq``), one CSV row each; none past the last step (where an on-policy
+    algorithm completes its last rollout). Under ``VecNormalize`` the evaluation env's
+    statistics are synced from the training env before each evaluation (as SB3's ``EvalCallback`` does). The success
+    rate is that of the ``is_success`` info at episode ends (NaN for envs that report none).
+
+    ``wall_time_s`` is the wall-clock time since the run started, ``env_steps_per_s`` the env steps per second of
+    training time (evaluations and checkpoint writes excluded). A resumed run continues both from its checkpoint
+    (:meth:`state_dict`), so the time between that checkpoint and the interruption is not counted.
+
+    :param eval_env: The evaluation env
+    :param eval_freq: Env steps between evaluations
+    :param n_episodes: Episodes per evaluation
+    :param csv_path: The CSV (rewritten from the rows so far when training starts, then one row per evaluation)
+    :param final_step: The run's last env step, always evaluated
+    :param state: A :meth:`state_dict` to continue from (a resumed run)
+    """
+
+    def __init__(
+        self,
+        eval_env: VecEnv,
+        eval_freq: int,
+        n_episodes: int,
+        csv_path: Path,
+        final_step: int,
+        state: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        self.eval_env, self.eval_freq, self.n_episodes = eval_env, eval_freq, n_episodes
+        self.csv_path, self.final_step = csv_path, final_step
+        state = state or {"rows": [], "train_time": 0.0, "wall_time": 0.0}
+        self.rows: list[list[Any]] = [list(row) for row in state["rows"]]
+        self.train_time: float = state["train_time"]
+        self._last = time.perf_counter()
+        self._start = self._last - state["wall_time"]
+        self._handle: Any = None
+        self._writer: Any = None
+
+    def state_dict(self) -> dict[str, Any]:
+        """:return: The rows so far and the time counters (call while :meth:`paused`)"""
+        return {"rows": [list(row) for row in self.rows], "train_time": self.train_time, "wall_time": self._now()}
+
+    def _now(self) -> float:
+        return time.perf_counter() - self._start
+
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        """Time spent inside is not training time (evaluations, checkpoint writes)."""
+        self.train_time += time.perf_counter() - self._last
+        try:
+            yield
+        finally:
+            self._last = time.perf_counter()
+
+    def _on_training_start(self) -> None:
+        self.csv_path.parent.mkdir(parents=True, exist_ok=True)
+        self._handle = self.csv_path.open("w", newline="")
+        self._writer = csv.writer(self._handle)
+        self._writer.writerows([CSV_FIELDS, *self.rows])
+        self._handle.flush()
+
+    def close(self) -> None:
+        """Close the CSV."""
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+
+    def _on_training_end(self) -> None:
+        self.close()
+
+    def evaluate(self) -> tuple[list[float], float]:
+        """:return: The episode returns and the success rate of one deterministic evaluation"""
+        if self.model.get_vec_normalize_env() is not None:
+            sync_envs_normalization(self.training_env, self.eval_env)
+        successes: list[bool] = []
+
+        def record_success(locals_: dict[str, Any], _globals: dict[str, Any]) -> None:
+            if locals_["done"] and locals_["info"].get("is_success") is not None:
+                successes.append(bool(locals_["info"]["is_success"]))
+
+        returns, _ = evaluate_policy(
+            self.model,
+            self.eval_env,
+            self.n_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            callback=record_success,
+        )
+        return list(returns), float(np.mean(successes)) if successes else float("nan")  # type: ignore[arg-type]
+
+    def _on_step(self) -> bool:
+        evaluated = self.rows[-1][0] if self.rows else None
+        # An on-policy algorithm finishes its last rollout past the run's length: nothing is evaluated there.
+        past_the_end = self.num_timesteps > self.final_step
+        off_schedule = self.num_timesteps % self.eval_freq and self.num_timesteps != self.final_step
+        if past_the_end or off_schedule or self.num_timesteps == evaluated:
+            return True
+        with self.paused():
+            wall_time = self._now()
+            returns, success_rate = self.evaluate()
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        row = [self.num_timesteps, float(np.mean(returns)), float(np.std(returns)), round(wall_time, 2)]
+        row += [round(self.num_timesteps / max(self.train_time, 1e-9), 2), round(peak, 1), success_rate]
+        self.rows.append(row)
+        self._writer.writerow(row)
+        self._handle.flush()
+        return True
+
+
+_PACKAGES = ("sb3-diffrep", "stable-baselines3", "sb3-contrib", "rl_zoo3", "gymnasium", "mujoco", "torch", "numpy")
+
+
+def git_commit() -> dict[str, Any]:
+    """:return: ``{"commit": HEAD of the checkout the package runs from or None, "dirty": tracked files modified}``"""
+
+    def git(*args: str) -> str:
+        folder = Path(__file__).resolve().parent
+        return subprocess.run(["git", *args], cwd=folder, capture_output=True, text=True, check=True, timeout=30).stdout
+
+    try:
+        return {"commit": git("rev-parse", "HEAD").strip(), "dirty": bool(git("status", "--porcelain", "-uno").strip())}
+    except (OSError, subprocess.SubprocessError):  # not a git checkout (an installed wheel)
+        return {"commit": None, "dirty": None}
+
+
+def versions() -> dict[str, str | None]:
+    """:return: Python's version and those of the packages a result depends on (``None``: not installed)"""
+    found: dict[str, str | None] = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = None
+    return found
+
+
+def read_record(path: Path) -> dict[str, Any]:
+    """
+    :param path: A run's ``seed<k>.json``
+    :return: Its content
+    :raises ValueError: If it is not a UTF-8 JSON object (the message names the file)
+    """
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: unreadable ({error})") from error
+    if not isinstance(record, dict):
+        raise ValueError(f"{path}: unreadable (a JSON {type(record).__name__}, not an object)")
+    return record
+
+
+def write_record(path: Path, record: dict[str, Any]) -> None:
+    """Write a ``seed<k>.json`` whole (a temporary file renamed over it): a reader never sees half a file."""
+    text = json.dumps(record, indent=2, sort_keys=True) + "\n"
+    write_atomically(path, lambda handle: handle.write(text.encode("utf-8")))
+
+
+class RunRecord:
+    """
+    A run's ``seed<k>.json``: its identity (:meth:`~sb3_diffrep.benchmark.spec.RunSpec.record`) and its sessions.
+    Every start appends one (its step, commit, dirty flag, torch threads, versions), so a run resumed on other code
+    says so; :meth:`finish` marks it finished.
+
+    :param path: The JSON file
+    :param record: The run's identity
+    :param sessions: The sessions so far as the run's checkpoint saved them, used when the JSON is gone (an unfinished
+        run's JSON is not committed, its checkpoint is kept); the JSON's own list wins when it exists
+    """
+
+    def __init__(self, path: Path, record: dict[str, Any], sessions: list[dict[str, Any]] | None = None) -> None:
+        self.path = path
+        previous = read_record(path) if path.exists() else {"sessions": list(sessions or [])}
+        self.data: dict[str, Any] = {**record, "sessions": previous.get("sessions", []), "finished": False}
+
+    @property
+    def sessions(self) -> list[dict[str, Any]]:
+        """The sessions recorded so far (saved with each run checkpoint)."""
+        return self.data["sessions"]
+
+    def start(self, step: int) -> None:
+        """Record a session starting at env step ``step`` (0, or the checkpoint it resumes from)."""
+        session = {"from_step": step, **git_commit(), "torch_threads": th.get_num_threads(), "versions": versions()}
+        self.data["sessions"].append(session)
+        self.data["commit"] = session["commit"]
+        write_record(self.path, self.data)
+
+    def finish(self) -> None:
+        """Mark the run finished."""
+        self.data["finished"] = True
+        write_record(self.path, self.data)
+
+
+def seed_order(path: Path) -> tuple[int, str]:
+    """:return: Sort key of a run's file (``seed<k>.csv``, ...): seeds in numeric order"""
+    digits = path.name.split(".")[0].removeprefix("seed")
+    return (int(digits), path.name) if digits.isdigit() else (-1, path.name)
+
+
+def load_results(out: Path, env_ids: list[str] | None = None) -> pd.DataFrame:
+    """
+    Every finished run under ``<out>/runs/`` as one table (pandas), one row per evaluation.
+
+    :param out: Results folder
+    :param env_ids: Only these envs (default: all)
+    :return: The CSV columns (:data:`CSV_FIELDS`) and ``env``, ``label``, ``digest``, ``folder``
+        (``<label>@<digest8>``), ``seed``; rows in env, folder, seed and step order
+    """
+    frames = []
+    for env_folder in sorted(path for path in (out / "runs").glob("*") if path.is_dir()):
+        if env_ids is not None and env_folder.name not in env_ids:
+            continue
+        for folder in sorted(path for path in env_folder.iterdir() if path.is_dir()):
+            label, _, digest = folder.name.partition("@")  # a folder of 0.2's layout: its label, no digest
+            for csv_path in sorted(folder.glob("seed*.csv"), key=seed_order):
+                if csv_path.with_suffix(".done").exists():
+                    frame = pd.read_csv(csv_path)
+                    seed = int(csv_path.stem.removeprefix("seed"))
+                    frames.append(frame.assign(env=env_folder.name, label=label, digest=digest, folder=folder.name, seed=seed))
+    columns = [*CSV_FIELDS, "env", "label", "digest", "folder", "seed"]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
