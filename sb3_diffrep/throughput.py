@@ -1,12 +1,21 @@
-"""Throughput mode: env steps/s of the algorithms side by side in one process."""
+"""
+Env steps/s of the algorithms side by side in one process (``python -m sb3_diffrep.throughput``): the speed ratios of
+``docs/perf-notes.md``, measured in alternating rounds so that a busy machine slows every algorithm alike.
+
+    python -m sb3_diffrep.throughput --envs HalfCheetah-v5 Humanoid-v5 --steps 300 --threads 1 --algos diffrep_sac sac
+    python -m sb3_diffrep.throughput --algos diffrep_sac sac --compare "interval2=dict(representation_interval=2)"
+"""
 
 from __future__ import annotations
 
+import argparse
+import re
 import time
 from typing import Any
 
 import torch as th
 
+from sb3_diffrep.benchmark.config import evaluate_kwargs
 from sb3_diffrep.registry import ALGORITHMS
 
 
@@ -59,3 +68,44 @@ def throughput(
             ratio = f"{speed / speeds['sac']:.2f}" if "sac" in speeds else "–"
             lines.append(f"| {name} | {speed:.1f} | {ratio} |")
     return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """
+    ``python -m sb3_diffrep.throughput [options]`` (see the module docstring).
+
+    :param argv: Command line without the program name (default: ``sys.argv[1:]``)
+    """
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algos", nargs="+", choices=list(ALGORITHMS), default=list(ALGORITHMS))
+    parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v5"])
+    parser.add_argument("--steps", type=int, default=300, help="timed env steps per algorithm")
+    parser.add_argument("--warmup", type=int, default=300, help="untimed env steps first")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument(
+        "--diffrep-kwargs", default="dict()", help="DiffRepSAC arguments, e.g. \"dict(variant='neurips2024')\""
+    )
+    parser.add_argument(
+        "--compare",
+        nargs="+",
+        default=[],
+        metavar="LABEL=KWARGS",
+        help='more DiffRepSAC configurations timed in the same rounds, e.g. "interval2=dict(representation_interval=2)"',
+    )
+    args = parser.parse_args(argv)
+    if args.threads > 0:
+        th.set_num_threads(args.threads)
+    compare = {}
+    for item in args.compare:
+        match = re.fullmatch(r"([A-Za-z_][\w.-]*)=(.+)", item)
+        if match is None:
+            parser.error(f"--compare takes LABEL=KWARGS items (a label, then a dict), got {item!r}")
+        compare[match[1]] = evaluate_kwargs(match[2])
+    print(
+        throughput(args.algos, args.envs, args.steps, args.warmup, args.rounds, evaluate_kwargs(args.diffrep_kwargs), compare)
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -5,6 +5,7 @@ import pytest
 
 from sb3_diffrep.benchmark import PROFILES, interquartile_mean_ci, main, merge_kwargs, zoo_entry
 from sb3_diffrep.benchmark.config import ZooEntry
+from sb3_diffrep.throughput import main as throughput_main
 from tests.helpers import run_folder
 
 
@@ -54,20 +55,20 @@ def test_benchmark_end_to_end(tmp_path, capsys):
 
 
 def test_throughput_mode_compares_configurations(capsys):
-    argv = ["--throughput", "--algos", "sac", "--envs", "Pendulum-v1", "--steps", "4", "--rounds", "2", "--warmup", "110"]
-    main([*argv, "--compare", "interval2=dict(representation_interval=2, policy_kwargs=dict(rff_dim=16))"])
+    argv = ["--algos", "sac", "--envs", "Pendulum-v1", "--steps", "4", "--rounds", "2", "--warmup", "110"]
+    throughput_main([*argv, "--compare", "interval2=dict(representation_interval=2, policy_kwargs=dict(rff_dim=16))"])
     out = capsys.readouterr().out
     labels = [line.strip("|").split("|")[0].strip() for line in out.splitlines() if line.startswith("| ")]
     assert labels[1:] == ["sac", "interval2"]  # header first
     with pytest.raises(SystemExit):
-        main([*argv, "--compare", "dict(representation_interval=2)"])
+        throughput_main([*argv, "--compare", "dict(representation_interval=2)"])
     with pytest.raises(ValueError, match="'sac' is already an algorithm"):
-        main([*argv, "--compare", "sac=dict()"])
+        throughput_main([*argv, "--compare", "sac=dict()"])
 
 
 def test_throughput_mode(capsys):
     # 62 steps in 3 rounds: 20 per round, 60 timed steps per algorithm
-    main(["--throughput", "--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "62", "--warmup", "110"])
+    throughput_main(["--algos", "diffrep_sac", "sac", "--envs", "Pendulum-v1", "--steps", "62", "--warmup", "110"])
     out = capsys.readouterr().out
     assert "Pendulum-v1: 60 timed env steps each, 3 alternating rounds" in out
     rows = {}
@@ -218,3 +219,32 @@ def test_price_of_partial_observability(tmp_path):
     ]
     with pytest.raises(ValueError, match="must be > 0"):
         ratio_of_means_ci(np.array([1.0, 2.0]), np.array([-1.0, -2.0]))
+
+
+def test_a_profiles_file_of_ones_own_runs_and_bad_files_are_named(tmp_path, capsys):
+    from sb3_diffrep.benchmark.profiles import PROFILES, REFERENCE_LOOP_2024, load_profiles
+
+    # the shipped file's 2024 loop is the reference code's (REFERENCE_SAC_KWARGS less gamma), wherever it is spelled out
+    assert PROFILES["standard"].labels["diffrep_sac_loop2024"].overrides == REFERENCE_LOOP_2024
+    assert PROFILES["paper"].algo_overrides["diffrep_sac"] == {**REFERENCE_LOOP_2024, "critic_trains_psi": False}
+    assert PROFILES["pomdp"].budget("ppo_lstm", "Ant-MaskedVel-v5") == 200_000
+    path = tmp_path / "mine.yml"
+    path.write_text(
+        "tiny:\n  envs: {Pendulum-v1: 120}\n  seeds: 1\n  eval_freq: 60\n  eval_episodes: 1\n  window: 60\n  labels:\n"
+        "    sac_small: {algo: sac, overrides: {batch_size: 32, policy_kwargs: {net_arch: [16]}}, description: mine}\n"
+    )
+    main(["--profile-file", str(path), "--profile", "tiny", "--out", str(tmp_path / "out"), "--threads", "1"])
+    record = (run_folder(tmp_path / "out" / "runs", "sac_small") / "seed0.json").read_text()
+    assert '"label_description": "mine"' in record and '"batch_size": "32"' in record
+    with pytest.raises(SystemExit):
+        main(["--profile-file", str(path), "--profile", "standard", "--out", str(tmp_path / "out")])
+    assert "--profile 'standard' is not one of ['tiny']" in capsys.readouterr().err
+    head = "p:\n  envs: {Pendulum-v1: 1}\n  seeds: 1\n  eval_freq: 1\n  eval_episodes: 1\n  window: 1\n"
+    for text, problem in [
+        (head + "  seed: 2\n", "'seed'"),  # not a profile key
+        (head + "  labels: {x: {algo: sac, lr: 1}}\n", "label 'x'"),  # not a label key
+        (head + "  labels: {x: {algo: sac, entry: y}}\n", "entry 'y' is not one of"),
+    ]:
+        path.write_text(text)
+        with pytest.raises(ValueError, match=rf"mine\.yml: profile 'p'.*{problem}"):
+            load_profiles(path)

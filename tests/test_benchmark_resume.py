@@ -272,10 +272,10 @@ def test_migration_moves_old_layout_runs_to_their_digest_folder_with_the_same_su
 def test_recurrent_ppo_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_path, monkeypatch):
     # the POMDP profile's on-policy baseline: LSTM states, VecNormalize statistics and the rollout position travel with
     # the checkpoint (taken between two rollouts); nothing is evaluated past the run's length
-    from sb3_diffrep.benchmark.profiles import POMDP_LABELS
+    from sb3_diffrep.benchmark.profiles import PROFILES
 
     tiny = dict(n_steps=64, batch_size=32, n_epochs=2, policy_kwargs=dict(lstm_hidden_size=8))
-    label = dataclasses.replace(POMDP_LABELS["ppo_lstm"], overrides=tiny)
+    label = dataclasses.replace(PROFILES["pomdp"].labels["ppo_lstm"], overrides=tiny)
     run = dict(env_id="Hopper-MaskedVel-v5", seed=0, steps=300, eval_freq=100, eval_episodes=1)
     reference, resumed = reference_and_resumed_rows(label, run, tmp_path, monkeypatch, checkpoint_freq=128)
     assert rows(reference) == rows(resumed)

@@ -7,7 +7,7 @@ A run's way through the package: a campaign (:mod:`~sb3_diffrep.benchmark.profil
 process, a process pool, dask.distributed) → one run (:mod:`~sb3_diffrep.benchmark.runner`: build, train, evaluate,
 checkpoint with :mod:`~sb3_diffrep.benchmark.resume`) → records on disk (:mod:`~sb3_diffrep.benchmark.records`) →
 the summary (:mod:`~sb3_diffrep.benchmark.summary`, :mod:`~sb3_diffrep.benchmark.stats`).
-:mod:`~sb3_diffrep.benchmark.throughput` times env steps/s side by side.
+(Env steps/s side by side: :mod:`sb3_diffrep.throughput`.)
 """
 
 from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
@@ -19,7 +19,6 @@ from sb3_diffrep.benchmark.runner import run_one
 from sb3_diffrep.benchmark.spec import RunSpec, prepare_run, run_digest
 from sb3_diffrep.benchmark.stats import interquartile_mean_ci
 from sb3_diffrep.benchmark.summary import summarize
-from sb3_diffrep.benchmark.throughput import throughput
 from sb3_diffrep.registry import ALGORITHMS
 
 __all__ = [
@@ -39,6 +38,5 @@ __all__ = [
     "run_digest",
     "run_one",
     "summarize",
-    "throughput",
     "zoo_entry",
 ]

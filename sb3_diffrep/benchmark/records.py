@@ -29,15 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 from sb3_diffrep.checkpoint.archive import write_atomically
 
 #: The columns of a run's CSV.
-CSV_FIELDS = [
-    "step",
-    "eval_return_mean",
-    "eval_return_std",
-    "wall_time_s",
-    "env_steps_per_s",
-    "peak_memory_mb",
-    "eval_success_rate",
-]
+CSV_FIELDS = "step eval_return_mean eval_return_std wall_time_s env_steps_per_s peak_memory_mb eval_success_rate".split()
 
 
 class EvalRecorder(BaseCallback):
@@ -57,17 +49,11 @@ class EvalRecorder(BaseCallback):
     :param n_episodes: Episodes per evaluation
     :param csv_path: The CSV (rewritten from the rows so far when training starts, then one row per evaluation)
     :param final_step: The run's last env step, always evaluated
-    :param state: A :meth:`state_dict` to continue from (a resumed run)
+    :param state: A :meth:`state_dict` to continue from (a resumed run; ``None``: a new run)
     """
 
     def __init__(
-        self,
-        eval_env: VecEnv,
-        eval_freq: int,
-        n_episodes: int,
-        csv_path: Path,
-        final_step: int,
-        state: dict[str, Any] | None = None,
+        self, eval_env: VecEnv, eval_freq: int, n_episodes: int, csv_path: Path, final_step: int, state: dict | None = None
     ) -> None:
         super().__init__()
         self.eval_env, self.eval_freq, self.n_episodes = eval_env, eval_freq, n_episodes

@@ -1,20 +1,11 @@
 """
-Mid-run checkpoints of a benchmark run, so that a run killed at any point continues from its last checkpoint.
-
-A run checkpoint at env step ``t`` is two files in the run's checkpoint folder:
-
-* ``step_<t>.ckpt``: the project's exact-resume checkpoint (:func:`sb3_diffrep.checkpoint.save_checkpoint`: model,
-  replay buffer, random-number states, training env state);
-* ``step_<t>.run.pkl``: what the benchmark adds: the evaluation env's state
-  (:func:`sb3_diffrep.checkpoint.capture_env_state`), the recorder's state (CSV rows so far, time counters) and the
-  sessions of the run's ``seed<k>.json`` so far (its provenance, restored if the JSON is gone).
-
-The ``.run.pkl`` is written first and both writes are atomic, so a checkpoint is complete once its ``.ckpt`` exists;
-on resume the newest complete, intact pair is used (a pair cut short by the interruption is ignored) and the two
-newest pairs are kept. Checkpoints are taken between two rollouts, after the gradient steps of step ``t`` and after
-the evaluation at ``t`` (when there is one), which is where ``learn(..., reset_num_timesteps=False)`` resumes, so the
-resumed run writes the same evaluations as an uninterrupted one. Not replayed on resume: the state of callbacks from
-the YAML entry (``callback:``), Ornstein-Uhlenbeck action noise (SB3 resets action noise at every ``learn`` call).
+Mid-run checkpoints, so that a run killed at any point continues from its last one and writes the evaluations of an
+uninterrupted run. A checkpoint at env step ``t`` is ``step_<t>.ckpt`` (:func:`sb3_diffrep.checkpoint.save_checkpoint`:
+model, replay buffer, RNG states, training env) and ``step_<t>.run.pkl`` (the evaluation env's state, the recorder's
+rows and clocks, the run's sessions), the latter written first, both atomically: a checkpoint is complete once its
+``.ckpt`` exists. It is taken between two rollouts, after step ``t``'s gradient steps and evaluation, where
+``learn(..., reset_num_timesteps=False)`` resumes; the two newest are kept. Not replayed: the state of callbacks from a
+YAML ``callback:`` and Ornstein-Uhlenbeck action noise (SB3 resets action noise at every ``learn`` call).
 """
 
 from __future__ import annotations

@@ -1,35 +1,9 @@
 """
-The benchmark's report: ``summary.md`` and learning-curve plots from the run CSVs.
-
-Per env, one row per label (its finished seeds):
-
-* **final return**: the evaluation at the last step, mean ± std over seeds; **IQM [95% CI]**: its interquartile mean
-  with a percentile-bootstrap interval (>= 3 seeds);
-* **AUC**: per seed, the trapezoid area under the evaluation curve from the first to the last evaluation divided by
-  that span (an average return over training, :func:`~sb3_diffrep.benchmark.stats.area_under_curve`), mean ± std;
-* **steps to SAC's final**: the first evaluation step after the label's warm-up (``learning_starts`` in its runs'
-  ``seed<k>.json``) at which the label's IQM over seeds reaches the final-return IQM of the ``sac`` label ("not
-  reached" otherwise; "–" without ``sac`` runs); evaluations of the untrained policy do not count (on Ant-v5 standing
-  still scores about 1000, more than any policy learned in 50K steps);
-* **last-window mean**: the paper's statistic (per seed, the mean of the evaluations in the last ``window`` env steps);
-* **env steps/s** (training time only) and its ratio to ``sac``.
-
-A second table, **at equal wall-clock**, gives every label's return (mean over seeds, each seed's evaluation curve
-interpolated linearly in wall-clock time) and the env steps it had reached at the time each label finished (the mean
-over its seeds of the wall-clock time of its last evaluation); "–" past a label's own end. It compares algorithms only
-when every run had a core to itself.
-
-Plots: ``curves_<env>.png`` against env steps, ``curves_<env>_wallclock.png`` against wall-clock time (mean over seeds
-of the time of each evaluation). Wall-clock curves compare algorithms only when every run had a core to itself
-(e.g. ``--jobs 2`` on 2 cores and nothing else running). A settings section lists each label's effective settings
-and the commits its runs ran on (from the runs' ``seed<k>.json``).
-
-With a ``reference`` folder (the results of the fully observed tasks, e.g. ``docs/results/standard``), a last
-section gives **the price of partial observability** of every label on every ``-MaskedVel-v5`` task: its final return
-there over its return on the fully observed task at the same env step (each reference seed's evaluation curve read at
-the masked runs' last step), mean over seeds over mean over seeds, with a percentile-bootstrap 95% interval that
-resamples both sets of seeds (:func:`~sb3_diffrep.benchmark.stats.ratio_of_means_ci`); 1 means no loss. Labels
-without reference runs that reach that step, or whose reference mean is not positive, are left out.
+The benchmark's report, from the runs on disk alone: ``summary.md`` (per env, one row per run folder: final return,
+IQM with a bootstrap CI, AUC, env steps to SAC's final return after the warm-up, the paper's last-window mean, env
+steps/s; the return at equal wall-clock; success rates; settings and commits), the curves against env steps and
+wall-clock time, and with a ``reference`` folder the price of partial observability of the ``-MaskedVel-v5`` tasks.
+Every column is defined in the docs (``docs/guide/benchmark.md``, "The summary").
 """
 
 from __future__ import annotations
