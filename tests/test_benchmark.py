@@ -12,7 +12,8 @@ from tests.helpers import run_folder
 def constructor_kwargs(entry):
     """(constructor keyword arguments, env definition) of a YAML entry, as the zoo preprocesses it."""
     preprocessed = ZooEntry("benchmark", "Pendulum-v1", entry)
-    return dict(preprocessed.hyperparams), preprocessed.env_definition()
+    stack = {"frame_stack": int(preprocessed.frame_stack)} if preprocessed.frame_stack else {}
+    return dict(preprocessed.hyperparams), {**preprocessed.env_kwargs, **stack}
 
 
 def test_entries_per_algorithm():

@@ -154,10 +154,3 @@ class ZooEntry(ExperimentManager):
         :return: Constructor keyword arguments, with ``action_noise`` from ``noise_type``/``noise_std``
         """
         return self._preprocess_action_noise(dict(self.hyperparams), {}, env)
-
-    def env_definition(self) -> dict[str, Any]:
-        """:return: ``env_kwargs``, plus ``frame_stack`` when the entry stacks frames"""
-        env_kwargs = dict(self.env_kwargs)
-        if self.frame_stack:
-            env_kwargs["frame_stack"] = int(self.frame_stack)
-        return env_kwargs
