@@ -86,6 +86,7 @@ def convert_diffrep_sac_params(params: dict[str, Any]) -> dict[str, Any]:
     :param params: ``trial.params``
     :return: Constructor keyword arguments
     """
+    params = upgrade_setting_names(params, warn=False)  # a trial of a study made by 0.2 (feature_updates)
     sac_params = {key: value for key, value in params.items() if key not in DIFFREP_TRIAL_PARAMS}
     hyperparams = convert_offpolicy_params(sac_params)
     settings, policy_kwargs = _diffrep_settings(params)

@@ -10,6 +10,7 @@ the new layout are left alone, so the script can be run again on a folder that g
 a campaign worktree on older code).
 
     python scripts/migrate_results_layout.py docs/results/*          # then: --summarize each folder
+    python scripts/migrate_results_layout.py bench --checkpoint-dir bench/checkpoints   # unfinished runs resume
 """
 
 from __future__ import annotations
@@ -32,12 +33,15 @@ def upgraded_record(record: dict) -> dict:
     return {**record, "settings": dict(sorted(settings.items()))}
 
 
-def migrate_folder(folder: Path, dry_run: bool = False) -> list[str]:
+def migrate_folder(folder: Path, checkpoints: Path | None = None, dry_run: bool = False) -> list[str]:
     """
     :param folder: A label's folder in the old layout (``runs/<env>/<label>``)
+    :param checkpoints: The checkpoint root of the runs (``<root>/<env>/<label>/seed<k>`` moves to
+        ``<root>/<env>/<label>@<digest8>/seed<k>``, so an unfinished run resumes), or ``None``
     :param dry_run: Only say what would move
     :return: One line per moved run
-    :raises ValueError: If a run has no JSON, or its JSON lacks what the digest needs (nothing of the folder moves)
+    :raises ValueError: If a run has no JSON, its JSON lacks what the digest needs, or a target exists (checked for
+        every run of the folder first: then nothing of the folder moves)
     """
     seeds = sorted({path.name.split(".")[0] for suffix in SUFFIXES for path in folder.glob(f"seed*{suffix}")})
     moves = []
@@ -50,30 +54,35 @@ def migrate_folder(folder: Path, dry_run: bool = False) -> list[str]:
             digest = run_digest(record)
         except KeyError as error:
             raise ValueError(f"{json_path}: records no {error}; nothing of {folder} moved") from None
-        moves.append((seed, record, folder.parent / f"{folder.name}@{digest}"))
+        target = folder.parent / f"{folder.name}@{digest}"
+        pairs = [(folder / f"{seed}{suffix}", target / f"{seed}{suffix}") for suffix in SUFFIXES]
+        if checkpoints is not None:
+            old = checkpoints / folder.parent.name / folder.name / seed
+            pairs.append((old, old.parent.with_name(target.name) / seed))
+        taken = [str(new) for old, new in pairs if old.exists() and new.exists()]
+        if taken:
+            raise ValueError(f"{', '.join(taken)} exist(s); nothing of {folder} moved")
+        moves.append((seed, record, pairs))
     lines = []
-    for seed, record, target in moves:
-        lines.append(f"{folder / seed} -> {target / seed}")
-        if dry_run:
-            continue
-        target.mkdir(exist_ok=True)
-        for suffix in SUFFIXES:
-            source = folder / f"{seed}{suffix}"
-            if (target / source.name).exists():
-                raise FileExistsError(f"{target / source.name} exists: {source} not moved")
-            if suffix == ".json":
-                write_record(target / source.name, record)
-                source.unlink()
-            elif source.exists():
-                source.rename(target / source.name)
-    if not dry_run and folder.is_dir() and not any(folder.iterdir()):
-        folder.rmdir()
+    for seed, record, pairs in moves:
+        lines.append(f"{folder / seed} -> {pairs[0][1].parent / seed}")
+        for old, new in [] if dry_run else pairs:  # .csv, .json, .done (a finished run's mark last), checkpoint
+            new.parent.mkdir(parents=True, exist_ok=True)
+            if old.suffix == ".json":
+                write_record(new, record)
+                old.unlink()
+            elif old.exists():
+                old.rename(new)
+    for empty in [] if dry_run else [folder, *([checkpoints / folder.parent.name / folder.name] if checkpoints else [])]:
+        if empty.is_dir() and not any(empty.iterdir()):
+            empty.rmdir()
     return lines
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("results", nargs="+", type=Path, help="results folders (with a runs/ folder)")
+    parser.add_argument("--checkpoint-dir", type=Path, help="the runs' checkpoint root (their checkpoints move too)")
     parser.add_argument("--dry-run", action="store_true", help="only say what would move")
     args = parser.parse_args(argv)
     for results in args.results:
@@ -81,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(f"{results}: no runs/ folder")
         for folder in sorted((results / "runs").glob("*/*")):
             if folder.is_dir() and "@" not in folder.name:
-                print("\n".join(migrate_folder(folder, args.dry_run)))
+                print("\n".join(migrate_folder(folder, args.checkpoint_dir, args.dry_run)))
 
 
 if __name__ == "__main__":

@@ -245,6 +245,10 @@ def test_a_profiles_file_of_ones_own_runs_and_bad_files_are_named(tmp_path, caps
         (head + "  seed: 2\n", "'seed'"),  # not a profile key
         (head + "  labels: {x: {algo: sac, lr: 1}}\n", "label 'x'"),  # not a label key
         (head + "  labels: {x: {algo: sac, entry: y}}\n", "entry 'y' is not one of"),
+        (head + "  labels: {x: {algo: sac, drop_keys: ent_coef}}\n", "drop_keys must be a list, got 'ent_coef'"),
+        (head + "  labels: {x: {algo: sac, overrides: }}\n", "overrides must be a mapping, got None"),
+        (head + "  algos: sac\n", "algos must be a list"),
+        ("p:\n  seeds: 1\n", "a profile is a mapping with envs"),
     ]:
         path.write_text(text)
         with pytest.raises(ValueError, match=rf"mine\.yml: profile 'p'.*{problem}"):

@@ -189,6 +189,9 @@ def test_a_label_whose_settings_change_files_its_new_runs_apart(tmp_path):
     ]
     summary = (tmp_path / "summary.md").read_text()
     assert all(f"| {name} | 1 |" in summary for name in folders) and "| sac | 1 |" not in summary
+    longest = next(name for name, record in zip(folders, records, strict=True) if record["steps"] == 300)
+    assert f"compare with `{longest}`, the `sac` runs with most seeds" in summary  # then the most evaluations
+    assert f"| {longest} | 1 | 300 |" in summary and summary.count("| 1.00 |") == 1
     main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])  # nothing to run
     assert {path.name: path.read_bytes() for path in first.iterdir()} == before
 
@@ -259,7 +262,23 @@ def test_migration_moves_old_layout_runs_to_their_digest_folder_with_the_same_su
             if "representation_updates" in record["settings"]:
                 record["settings"]["feature_updates"] = record["settings"].pop("representation_updates")
             path.write_text(json.dumps(record))
-    migrate_results_layout.main([str(tmp_path)])
+    sac_folder = next(path for path in new_layout if path.parent.name.startswith("sac@")).parent
+    (tmp_path / sac_folder / "seed1.csv").parent.mkdir(parents=True)
+    (tmp_path / sac_folder / "seed1.csv").write_text("taken")  # a target that exists: nothing of the folder moves
+    with pytest.raises(ValueError, match=r"seed1\.csv exist\(s\); nothing of .*sac moved"):
+        migrate_results_layout.main([str(tmp_path)])
+    assert sorted(path.name for path in (tmp_path / "runs" / "Pendulum-v1" / "sac").iterdir())[:2] == [
+        "seed0.csv",
+        "seed0.done",
+    ]
+    (tmp_path / sac_folder / "seed1.csv").unlink()
+    (tmp_path / sac_folder).rmdir()
+    old_checkpoint = tmp_path / "ckpt" / "Pendulum-v1" / "sac" / "seed1"  # an unfinished run's checkpoint moves too
+    old_checkpoint.mkdir(parents=True)
+    (old_checkpoint / "step_100.ckpt").write_text("checkpoint")
+    migrate_results_layout.main([str(tmp_path), "--checkpoint-dir", str(tmp_path / "ckpt")])
+    assert (tmp_path / "ckpt" / sac_folder.relative_to("runs") / "seed1" / "step_100.ckpt").read_text() == "checkpoint"
+    assert not (tmp_path / "ckpt" / "Pendulum-v1" / "sac").exists()
     migrated = {path.relative_to(tmp_path): path.read_bytes() for path in (tmp_path / "runs").rglob("seed*")}
     assert migrated.keys() == new_layout.keys()
     assert all(migrated[path] == new_layout[path] for path in migrated if path.suffix != ".json")

@@ -365,6 +365,8 @@ def test_load_model_saved_by_0_2(name, algorithm):
     # its name of today, the saved value over the default (1)
     assert model.representation_updates == (2 if algorithm is DiffRepSAC else 1) and "feature_updates" not in model.__dict__
     model.learn(60, reset_num_timesteps=False)
+    # an override on load wins over the saved old name
+    assert algorithm.load(DATA / f"{name}.zip", env="Pendulum-v1", representation_updates=3).representation_updates == 3
 
 
 def test_policy_only_save_with_a_representation_lr_schedule(tmp_path):

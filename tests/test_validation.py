@@ -167,8 +167,11 @@ def test_feature_updates_is_a_deprecated_name_of_representation_updates(algorith
 
     cls = getattr(sb3_diffrep, algorithm)
     kwargs = {key: value for key, value in tiny_kwargs().items() if key != "representation_updates"}
-    with pytest.warns(DeprecationWarning, match="feature_updates is deprecated: it is now called representation_updates"):
+    with pytest.warns(
+        DeprecationWarning, match="feature_updates is deprecated: it is now called representation_updates"
+    ) as record:
         model = cls("MlpPolicy", "Pendulum-v1", **kwargs, feature_updates=3)
+    assert record[0].filename == __file__  # the user's line: Python's default filters show it
     assert model.representation_updates == 3 and not hasattr(model, "feature_updates")
     with pytest.raises(ValueError, match="feature_updates is the old name of representation_updates"):
         cls("MlpPolicy", "Pendulum-v1", **kwargs, feature_updates=3, representation_updates=2)

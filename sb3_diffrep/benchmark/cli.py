@@ -148,9 +148,10 @@ def plan_runs(args: argparse.Namespace, profile: Profile, labels: dict[str, Labe
     specs = []
     for env_id in args.envs or list(profile.envs):
         for name, label in labels.items():
-            budget = args.steps or (profile.budget(name, env_id) if env_id in profile.envs else _DEFAULT_STEPS)
-            if budget is None:
+            budget = profile.budget(name, env_id) if env_id in profile.envs else _DEFAULT_STEPS
+            if budget is None:  # the label does not run on this env of the profile
                 continue
+            budget = args.steps or budget
             try:
                 settings = run_settings(label, env_id, budget)
             except Exception as error:

@@ -151,12 +151,20 @@ ENTRIES: dict[str, Callable[[str], dict[str, Any]]] = {"sac_loop": sac_loop_entr
 PROFILES_PATH = Path(__file__).with_name("profiles.yml")
 
 
+def _check_type(definition: dict[str, Any], key: str, kind: type, where: str) -> None:
+    """Refuse ``definition[key]`` if it is set and not a ``kind`` (e.g. ``drop_keys: critic_trains_psi``, not a list)."""
+    if key in definition and not isinstance(definition[key], kind):
+        raise ValueError(f"{where}: {key} must be a {'list' if kind is list else 'mapping'}, got {definition[key]!r}")
+
+
 def _label(definition: dict[str, Any], where: str) -> Label:
     """:return: A label of a profiles file (see ``profiles.yml``); ``where`` names it in errors"""
     fields = {field.name for field in dataclasses.fields(Label)}
     if not isinstance(definition, dict) or "algo" not in definition or set(definition) - fields:
         raise ValueError(f"{where}: a label is a mapping with algo and some of {sorted(fields)}, got {definition!r}")
     label = dict(definition)
+    for key, kind in (("drop_keys", list), ("drop_policy_kwargs", list), ("task", dict), ("overrides", dict)):
+        _check_type(label, key, kind, where)
     if "entry" in label:
         if label["entry"] not in ENTRIES:
             raise ValueError(f"{where}: entry {label['entry']!r} is not one of {sorted(ENTRIES)}")
@@ -175,9 +183,16 @@ def load_profiles(path: Path = PROFILES_PATH) -> dict[str, Profile]:
     :raises ValueError: For a profile or label it cannot read (the message names the file and the entry)
     """
     profiles = {}
-    for name, definition in yaml.safe_load(path.read_text()).items():
+    content = yaml.safe_load(path.read_text())
+    if not isinstance(content, dict):
+        raise ValueError(f"{path}: a profiles file is a mapping of profile names to profiles")
+    for name, definition in content.items():
         where = f"{path}: profile {name!r}"
+        if not isinstance(definition, dict) or not isinstance(definition.get("envs"), dict):
+            raise ValueError(f"{where}: a profile is a mapping with envs ({{env id: env steps}}), got {definition!r}")
         definition = dict(definition)
+        for key, kind in (("labels", dict), ("budgets", dict), ("algos", list), ("algo_overrides", dict)):
+            _check_type(definition, key, kind, where)
         labels = definition.pop("labels", None)
         if labels is not None:
             labels = {label: _label(value, f"{where}, label {label!r}") for label, value in labels.items()}

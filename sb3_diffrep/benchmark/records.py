@@ -17,16 +17,18 @@ import time
 from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
 from sb3_diffrep.checkpoint.archive import write_atomically
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: The columns of a run's CSV.
 CSV_FIELDS = "step eval_return_mean eval_return_std wall_time_s env_steps_per_s peak_memory_mb eval_success_rate".split()
@@ -235,6 +237,8 @@ def load_results(out: Path, env_ids: list[str] | None = None) -> pd.DataFrame:
     :return: The CSV columns (:data:`CSV_FIELDS`) and ``env``, ``label``, ``digest``, ``folder``
         (``<label>@<digest8>``), ``seed``; rows in env, folder, seed and step order
     """
+    import pandas as pd  # the [zoo] extra (the benchmark's plots need it too)
+
     frames = []
     for env_folder in sorted(path for path in (out / "runs").glob("*") if path.is_dir()):
         if env_ids is not None and env_folder.name not in env_ids:

@@ -64,6 +64,18 @@ def finished_runs(
     return found
 
 
+def label_runs(found: dict[str, tuple[list[np.ndarray], list[dict[str, Any]]]], label: str) -> tuple[str, list[np.ndarray]]:
+    """
+    :param found: :func:`finished_runs`
+    :param label: A label
+    :return: ``(name, runs)`` of the label's folder, or where it has several (``<label>@<digest8>``), of the one with the
+        most seeds, then the most evaluations; ``("", [])`` if it has none
+    """
+    names = [name for name in found if name == label or name.startswith(label + "@")]
+    best = max(names, key=lambda name: (len(found[name][0]), max(len(run) for run in found[name][0])), default="")
+    return best, found[best][0] if best else []
+
+
 def _common(runs: list[np.ndarray], field: str) -> tuple[np.ndarray, np.ndarray]:
     """:return: The evaluation steps all seeds have, and ``field`` on them (seeds × evaluations)"""
     length = min(len(run) for run in runs)
@@ -173,11 +185,18 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
     found = finished_runs(out, env_id, algos)
     runs_by_label = {label: runs for label, (runs, _) in found.items()}
     speeds = {label: float(np.mean([run["env_steps_per_s"][-1] for run in runs])) for label, runs in runs_by_label.items()}
-    sac_final = None
-    if "sac" in runs_by_label:
-        sac_final = float(interquartile_mean(np.array([run["eval_return_mean"][-1] for run in runs_by_label["sac"]])))
+    sac_final, (sac_name, sac_runs) = None, label_runs(found, "sac")
+    if sac_runs:
+        sac_final = float(interquartile_mean(np.array([run["eval_return_mean"][-1] for run in sac_runs])))
+        speeds["sac"] = speeds[sac_name]
     infos_by_label = {label: records for label, (_, records) in found.items()}
-    lines = [f"## {env_id}", "", *_TABLE_HEADER]
+    lines = [f"## {env_id}", ""]
+    if sac_name not in ("", "sac"):
+        lines += [
+            f"SAC's columns (steps to SAC's final, × SAC) compare with `{sac_name}`, the `sac` runs with most seeds.",
+            "",
+        ]
+    lines += _TABLE_HEADER
     lines += [
         _row(label, runs, window, sac_final, speeds, _warmup(infos_by_label[label])) for label, runs in runs_by_label.items()
     ]
@@ -230,7 +249,7 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
             continue
         observed_runs = finished_runs(reference, base)
         for label, (masked, _) in finished_runs(out, env_id, algos).items():
-            full = observed_runs.get(label, ([], []))[0]
+            full = label_runs(observed_runs, label.partition("@")[0])[1]
             step = min(int(run["step"][-1]) for run in masked)
             full = [run for run in full if run["step"][-1] >= step]
             observed = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in full])

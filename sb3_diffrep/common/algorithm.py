@@ -46,7 +46,7 @@ from sb3_diffrep.common.buffers import OneStepNStepReplayBuffer
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin
 from sb3_diffrep.common.representation_learner import RepresentationLearner
-from sb3_diffrep.common.settings import RENAMED_SETTINGS, DiffRepSettings, upgrade_policy_kwargs
+from sb3_diffrep.common.settings import RENAMED_SETTINGS, DiffRepSettings, upgrade_policy_kwargs, upgrade_setting_names
 from sb3_diffrep.common.validation import check_bool
 
 __all__ = ["DiffRepAlgorithm", "FiniteCheckingBuffer", "StepInputs", "frozen"]
@@ -530,6 +530,10 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         """
         if isinstance(env, str):
             env = maybe_make_env(env, verbose=0)
+        kwargs = upgrade_setting_names(kwargs, stacklevel=3)
+        for old, new in RENAMED_SETTINGS.items():  # over a 0.2 model's saved old name, which _setup_model maps
+            if new in kwargs:
+                kwargs[old] = kwargs[new]
         return super().load(
             path,
             env=env,

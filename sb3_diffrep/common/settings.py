@@ -119,6 +119,7 @@ class DiffRepSettings:
         policy_kwargs: dict[str, Any] | None,
         algorithm: str = "DiffRepSAC",
         defaults: dict[str, Any] | None = None,
+        stacklevel: int = 3,
     ) -> tuple[DiffRepSettings, dict[str, Any]]:
         """
         Merge, for every setting, the first of: the explicit argument (not ``None``), the ``policy_kwargs`` entry
@@ -132,10 +133,12 @@ class DiffRepSettings:
         :param policy_kwargs: ``policy_kwargs`` as passed
         :param algorithm: The algorithm's name, for error messages
         :param defaults: The algorithm's own defaults, over the variant's and the library's values
+        :param stacklevel: Frames from here to the user's call, for the warning of a deprecated name (3: the user
+            called the algorithm's constructor, which called this)
         :return: ``(settings, policy_kwargs)``, fully resolved
         :raises TypeError: For an argument that is not a Diff-SR setting
         """
-        explicit = upgrade_setting_names(explicit)
+        explicit = upgrade_setting_names(explicit, stacklevel=stacklevel + 1)
         unknown = [name for name in explicit if name not in LIBRARY_DEFAULTS]
         if unknown:
             raise TypeError(f"{algorithm}.__init__() got an unexpected keyword argument {unknown[0]!r}")
@@ -167,13 +170,14 @@ class DiffRepSettings:
 RENAMED_SETTINGS = {"feature_updates": "representation_updates"}
 
 
-def upgrade_setting_names(settings: dict[str, Any], warn: bool = True) -> dict[str, Any]:
+def upgrade_setting_names(settings: dict[str, Any], warn: bool = True, stacklevel: int = 2) -> dict[str, Any]:
     """
     The one place old Diff-SR argument names map to their names now (:data:`RENAMED_SETTINGS`): constructor arguments
     and the attributes of a model saved by 0.2.
 
     :param settings: Arguments (or a saved model's attributes) by name
     :param warn: Issue a ``DeprecationWarning`` for each old name (a user's argument; not for a saved model)
+    :param stacklevel: The warning's ``stacklevel`` (the user's call, for the default filters to show it)
     :return: The same, old names replaced
     :raises ValueError: If an old name and its new name are both set (not ``None``)
     """
@@ -185,7 +189,7 @@ def upgrade_setting_names(settings: dict[str, Any], warn: bool = True) -> dict[s
         if upgraded.get(new) is not None and value is not None:
             raise ValueError(f"{old} is the old name of {new}: pass {new} only")
         if warn:
-            warnings.warn(f"{old} is deprecated: it is now called {new}", DeprecationWarning, stacklevel=4)
+            warnings.warn(f"{old} is deprecated: it is now called {new}", DeprecationWarning, stacklevel=stacklevel)
         if upgraded.get(new) is None:
             upgraded[new] = value
     return upgraded

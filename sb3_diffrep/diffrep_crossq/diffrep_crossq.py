@@ -96,7 +96,7 @@ def _resolve_settings(
     if user_policy_kwargs.get("psi_target_mode", "online") != "online":
         _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]})
     settings, policy_kwargs = DiffRepSettings.resolve(
-        None, {**diffrep_kwargs, **FIXED_SETTINGS}, user_policy_kwargs, "DiffRepCrossQ"
+        None, {**diffrep_kwargs, **FIXED_SETTINGS}, user_policy_kwargs, "DiffRepCrossQ", stacklevel=4
     )
     # The algorithm reads these two (ψ is always online; the critic step routes the critic loss's gradient to ψ).
     del policy_kwargs["psi_target_mode"], policy_kwargs["critic_trains_psi"]
