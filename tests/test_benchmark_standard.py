@@ -71,6 +71,12 @@ def test_standard_profile_runs_and_budgets():
     assert len(tasks) == 3 * len(expected) and {task.seed for task in tasks} == {0, 1, 2}
     assert {(task.eval_freq, task.eval_episodes, task.checkpoint_freq) for task in tasks} == {(5000, 10, 5000)}
     assert {task.name for task in standard_tasks("--labels", "crossq_zoo", "sac", "--envs", "Hopper-v5")} == {"sac"}
+    # --steps sets the budget of every run, not the envs a label runs on
+    short = standard_tasks("--labels", "crossq_zoo", "sac", "--steps", "300", "--seeds", "1")
+    assert sorted((task.env_id, task.name) for task in short if task.name == "crossq_zoo") == [
+        ("HalfCheetah-v5", "crossq_zoo")
+    ]
+    assert len(short) == 5 and {task.steps for task in short} == {300}
 
 
 def settings(label, env_id="HalfCheetah-v5", steps=50_000):

@@ -128,6 +128,10 @@ def test_td3_trial_conversion_keeps_the_zoo_noise_keys_or_none():
     assert (noisy["noise_type"], noisy["noise_std"]) == ("normal", 0.1) and noisy["n_noise_levels"] == 50
     quiet = convert_diffrep_td3_params({**base, **diffrep, "noise_type": None, "noise_std": 0.3})
     assert "noise_type" not in quiet and "noise_std" not in quiet and quiet["policy_kwargs"]["psi_dim"] == 32
+    # a trial of a study made by 0.2 names the update count feature_updates: read under its name of today
+    old_trial = {**base, **{key: diffrep[key] for key in diffrep if key != "representation_updates"}, "feature_updates": 3}
+    for converted in (convert_diffrep_td3_params(old_trial), convert_diffrep_sac_params({**old_trial, "gamma": 0.99})):
+        assert converted["representation_updates"] == 3 and "feature_updates" not in converted
 
 
 def test_heartbeat_settings_are_checked(monkeypatch):
