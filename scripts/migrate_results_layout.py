@@ -21,15 +21,15 @@ from pathlib import Path
 
 from sb3_diffrep.benchmark.records import read_record, seed_order, write_record
 from sb3_diffrep.benchmark.spec import run_digest
-from sb3_diffrep.common.settings import RENAMED_SETTINGS
+from sb3_diffrep.common.settings import upgrade_setting_names
 
 #: A run's files, in the order they move (``.done``, which marks a finished run, last).
 SUFFIXES = (".csv", ".json", ".done")
 
 
 def upgraded_record(record: dict) -> dict:
-    """:return: The record with its settings under their names of today"""
-    settings = {RENAMED_SETTINGS.get(key, key): value for key, value in record["settings"].items()}
+    """:return: The record with its settings under their names of today (the package's own mapping)"""
+    settings = upgrade_setting_names(record["settings"], warn=False)
     return {**record, "settings": dict(sorted(settings.items()))}
 
 
