@@ -1,5 +1,7 @@
 """DiffRepTD3: TD3's actor, target policy smoothing and delayed updates on Diff-SR features."""
 
+import inspect
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -144,6 +146,20 @@ def test_bad_input_names_the_problem(kwargs, error, message):
         DiffRepTD3("MlpPolicy", "Pendulum-v1", **kwargs)
 
 
+def test_td3_arguments_reach_td3_and_diffrep_settings_the_core(monkeypatch):
+    # DiffRepTD3 has no constructor: TD3's arguments (positional too) go to TD3, the Diff-SR ones to the core.
+    kwargs = dict(policy_delay=3, representation_updates=2, ucb_momentum=0.2, policy_kwargs=dict(psi_dim=32, n_critics=3))
+    model = DiffRepTD3("MlpPolicy", "Pendulum-v1", 5e-4, 3000, 50, **kwargs)
+    assert (model.learning_rate, model.buffer_size, model.learning_starts, model.policy_delay) == (5e-4, 3000, 50, 3)
+    assert (model.representation_updates, model.ucb_momentum, model.critic_loss_coef) == (2, 0.2, 1.0)
+    assert (model.policy.psi_dim, model.policy.n_critics, len(model.critic.q_networks)) == (32, 3, 3)
+    made = []
+    monkeypatch.setattr("sb3_diffrep.common.target_critic.maybe_make_env", lambda env, verbose: made.append(env))
+    with pytest.raises(TypeError, match=r"DiffRepTD3\.__init__\(\) got an unexpected keyword argument 'polcy_delay'"):
+        DiffRepTD3("MlpPolicy", "Pendulum-v1", polcy_delay=3)
+    assert made == []  # refused before any env is made
+
+
 def test_discrete_actions_are_refused():
     with pytest.raises(ValueError, match="DiffRepTD3 supports Box"):
         DiffRepTD3("MlpPolicy", "CartPole-v1")
@@ -198,3 +214,14 @@ def test_non_finite_reward_is_not_stored():
     model = DiffRepTD3("MlpPolicy", NanReward(gym.make("Pendulum-v1")), **_tiny())
     with pytest.raises(ValueError, match="Non-finite reward"):
         model.learn(5)
+
+
+def test_diffrep_sac_spells_out_the_core_defaults():
+    # DiffRepSAC's signature repeats the defaults of the core's constructor (for its docs): they must not drift apart.
+    from sb3_diffrep import DiffRepSAC
+    from sb3_diffrep.common.target_critic import TargetCriticAlgorithm
+
+    core = inspect.signature(TargetCriticAlgorithm.__init__).parameters
+    sac = inspect.signature(DiffRepSAC.__init__).parameters
+    shared = [name for name, param in core.items() if param.kind is param.KEYWORD_ONLY]
+    assert len(shared) == 9 and all(sac[name].default == core[name].default for name in shared)

@@ -44,8 +44,9 @@ __all__ = [
 class RepresentationOptions(TypedDict, total=False):
     """
     The representation options of a Diff-SR policy (``policy_kwargs``), declared once; see ``DiffRepSACPolicy`` for
-    their meaning. A policy that takes them as ``**representation_options`` passes them to
-    :meth:`RepresentationPolicyMixin._set_representation_options`, which gives the defaults.
+    their meaning. A policy that takes them as ``**representation_options`` (``DiffRepCrossQPolicy``) passes them to
+    :meth:`RepresentationPolicyMixin._set_representation_options`, which gives the defaults;
+    :meth:`TargetCriticPolicyMixin.__init__` takes them out of its ``**kwargs``.
     """
 
     psi_dim: int | None
@@ -410,8 +411,9 @@ class TargetCriticPolicyMixin(RepresentationPolicyMixin):
     """
     The critic side of a Diff-SR policy whose critic has a target (``DiffRepSACPolicy``, ``DiffRepTD3Policy``):
     :class:`DiffRepCritic` heads on ψ and their target, and the optional Polyak copy ψ̄ (``psi_target_mode``).
-    Put it before the SB3 policy in the bases; the policy's ``_build`` builds the actor and the representation, then
-    calls :meth:`_build_critics`.
+    Put it before the SB3 policy in the bases; its constructor takes the critic and representation options and passes
+    every other argument to the SB3 policy; the policy's ``_build`` builds the actor and the representation, then calls
+    :meth:`_build_critics`.
     """
 
     optimizer_class: type[th.optim.Optimizer]
@@ -420,6 +422,57 @@ class TargetCriticPolicyMixin(RepresentationPolicyMixin):
     critic: DiffRepCritic
     critic_target: DiffRepCritic
     psi_target: PsiNetwork | None
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        n_critics: int = 2,
+        critic_net_arch: list[int] | None = None,
+        psi_target_mode: str = "online",
+        critic_trains_psi: bool = False,
+        diffusion_target_keys: list[str] | None = None,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        """
+        Check and set the critic options and the representation options (:class:`RepresentationOptions`, taken from
+        ``kwargs``; see ``DiffRepSACPolicy`` for their meaning), then build the SB3 policy with the other arguments
+        (``optimizer_kwargs`` defaulting to :func:`default_optimizer_kwargs`).
+
+        :param observation_space: Observation space
+        :param action_space: Action space
+        :param lr_schedule: Learning rate schedule of the actor and the critic
+        :param net_arch: The SB3 policy's ``net_arch`` (also the critic heads' widths unless ``critic_net_arch``)
+        :param n_critics: Number of Q heads
+        :param critic_net_arch: See ``DiffRepSACPolicy``
+        :param psi_target_mode: See ``DiffRepSACPolicy``
+        :param critic_trains_psi: See ``DiffRepSACPolicy``
+        :param diffusion_target_keys: See ``DiffRepSACPolicy``
+        :param optimizer_class: The optimizer of the actor, the critic and the representation
+        :param optimizer_kwargs: Its keyword arguments
+        :param kwargs: The representation options and the SB3 policy's other keyword arguments
+        """
+        options = {key: kwargs.pop(key) for key in list(kwargs) if key in RepresentationOptions.__annotations__}
+        self._set_critic_options(
+            net_arch, critic_net_arch, n_critics, psi_target_mode, critic_trains_psi, diffusion_target_keys
+        )
+        self._set_representation_options(reward_net_arch=self.critic_net_arch, **options)
+        sb3_init: Any = super().__init__  # the SB3 policy's after this mixin in the bases (SACPolicy's, TD3Policy's)
+        optimizer_kwargs = default_optimizer_kwargs(optimizer_class, optimizer_kwargs)
+        sb3_init(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            n_critics=n_critics,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            **kwargs,
+        )
 
     def _set_critic_options(
         self,
@@ -435,6 +488,11 @@ class TargetCriticPolicyMixin(RepresentationPolicyMixin):
         self.n_critics = check_positive_int("policy_kwargs['n_critics']", n_critics)
         self.psi_target_mode, self.critic_trains_psi = check_psi_routing(psi_target_mode, critic_trains_psi)
         self.diffusion_target_keys = None if diffusion_target_keys is None else list(diffusion_target_keys)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        """:return: The SB3 policy's constructor parameters and the critic options"""
+        data: dict[str, Any] = super()._get_constructor_parameters()  # type: ignore[misc]
+        return {**data, **self._critic_constructor_parameters()}
 
     def _critic_constructor_parameters(self) -> dict[str, Any]:
         """:return: The representation and critic options, as the policy constructor takes them"""

@@ -6,15 +6,19 @@ The core of the Diff-SR algorithms whose critic has target networks (``DiffRepSA
 and orthonormality regulariser, and the Polyak updates of the heads, ψ̄ and the image encoder's copy behind a latent
 diffusion target. An algorithm supplies the next actions of the Bellman target (:meth:`~TargetCriticAlgorithm.
 _next_actions`: SAC's sample with its log-probability, TD3's smoothed target-policy action), its actor update, and
-when the actor and the targets update.
+when the actor and the targets update. Its constructor (:meth:`TargetCriticAlgorithm.__init__`) takes the Diff-SR settings
+and passes every other argument to the SB3 algorithm, so an algorithm that adds no argument of its own needs none.
 """
 
 from __future__ import annotations
 
-from typing import cast
+import inspect
+import sys
+from typing import Any, ClassVar, cast
 
 import torch as th
-from stable_baselines3.common.type_aliases import PyTorchObs, ReplayBufferSamples
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 
 from sb3_diffrep.common.algorithm import DiffRepAlgorithm
@@ -22,8 +26,9 @@ from sb3_diffrep.common.bonus import EllipticalBonus
 from sb3_diffrep.common.losses import orthonormality_regularizer
 from sb3_diffrep.common.policies import DiffRepCritic, PsiNetwork, TargetCriticPolicyMixin
 from sb3_diffrep.common.rff import RFFHead
-from sb3_diffrep.common.settings import DiffRepSettings
-from sb3_diffrep.common.validation import check_fraction
+from sb3_diffrep.common.settings import RENAMED_SETTINGS, DiffRepSettings
+from sb3_diffrep.common.validation import check_action_space, check_fraction
+from sb3_diffrep.common.variants import LIBRARY_DEFAULTS
 
 __all__ = ["TargetCriticAlgorithm"]
 
@@ -40,8 +45,9 @@ def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchO
 class TargetCriticAlgorithm(DiffRepAlgorithm):
     """
     The Diff-SR core of an SB3 algorithm with target critics (see the module docstring); its policy is a
-    :class:`~sb3_diffrep.common.policies.TargetCriticPolicyMixin`. The constructor stores the settings with
-    :meth:`_store_target_settings`.
+    :class:`~sb3_diffrep.common.policies.TargetCriticPolicyMixin`. The constructor resolves and stores the settings;
+    an algorithm states its own conventions in :attr:`setting_defaults`, :attr:`variants` and
+    :attr:`unsupported_settings`.
 
     Hooks an algorithm fills, besides :class:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm`'s actor and step hooks:
     :meth:`_next_actions`.
@@ -62,6 +68,77 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
     ucb_momentum: float
     ucb_update_interval: int
     ucb_bonus: EllipticalBonus | None
+    #: The algorithm's own defaults of Diff-SR settings, over a variant's (conventions of its base algorithm, e.g.
+    #: TD3's critic loss scale 1)
+    setting_defaults: ClassVar[dict[str, Any]] = {}
+    #: The variants the algorithm takes (``None`` stands for the library defaults); empty: all of them
+    variants: ClassVar[tuple[str | None, ...]] = ()
+    #: Diff-SR settings that do not apply to the algorithm, with the reason (an error when one is set)
+    unsupported_settings: ClassVar[dict[str, str]] = {}
+
+    def __init__(
+        self,
+        policy: Any,
+        env: GymEnv | str | None,
+        *args: Any,
+        variant: str | None = None,
+        encoder_tau: float = 0.01,
+        ucb_regularization: float = 1.0,
+        ucb_momentum: float = 0.01,
+        ucb_update_interval: int = 10,
+        check_finite: bool = True,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        """
+        Resolve the Diff-SR settings (:meth:`DiffRepSettings.resolve <sb3_diffrep.common.settings.DiffRepSettings.
+        resolve>`), make the env (as SB3 would, for a clear error on an unsupported action space), build the SB3
+        algorithm with every other argument, store the settings, then set up the model.
+
+        :param policy: The policy, as SB3 takes it
+        :param env: The environment, as SB3 takes it
+        :param args: The SB3 algorithm's other positional arguments
+        :param variant: See ``DiffRepSAC``
+        :param encoder_tau: See ``DiffRepSAC``
+        :param ucb_regularization: See ``DiffRepSAC``
+        :param ucb_momentum: See ``DiffRepSAC``
+        :param ucb_update_interval: See ``DiffRepSAC``
+        :param check_finite: See ``DiffRepSAC``
+        :param policy_kwargs: See ``DiffRepSAC``
+        :param verbose: See SB3
+        :param _init_setup_model: Whether to build the networks now
+        :param kwargs: The Diff-SR settings (:class:`~sb3_diffrep.common.settings.DiffRepKwargs`) and the SB3
+            algorithm's keyword arguments
+        """
+        name = type(self).__name__
+        settings_given = {key: kwargs.pop(key) for key in list(kwargs) if key in LIBRARY_DEFAULTS or key in RENAMED_SETTINGS}
+        sb3_init: Any = super().__init__  # the SB3 algorithm's after this core in the bases (SAC's, TD3's)
+        unknown = [key for key in kwargs if key not in inspect.signature(sb3_init).parameters]
+        if unknown:  # before any env is made, naming this class (as Python would for its own signature)
+            raise TypeError(f"{name}.__init__() got an unexpected keyword argument {unknown[0]!r}")
+        for key, reason in self.unsupported_settings.items():
+            if settings_given.get(key) is not None:
+                raise ValueError(f"{name} does not take {key}: {reason}")
+        if self.variants and variant not in self.variants:
+            raise ValueError(f"{name} takes variant={' or '.join(map(repr, self.variants))}, got {variant!r}")
+        # The deprecation warning of an old setting name points at the user's line, above this object's constructors.
+        depth, frame = 1, sys._getframe(1)
+        while frame is not None and frame.f_code.co_name == "__init__" and frame.f_locals.get("self") is self:
+            depth, frame = depth + 1, frame.f_back  # type: ignore[assignment]
+        del frame
+        settings, policy_kwargs = DiffRepSettings.resolve(
+            variant, settings_given, policy_kwargs, name, defaults=self.setting_defaults, stacklevel=2 + depth
+        )
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            check_action_space(env.action_space, name)
+        sb3_init(policy, env, *args, policy_kwargs=policy_kwargs, verbose=verbose, _init_setup_model=False, **kwargs)
+        self.variant = variant
+        self._store_target_settings(settings, check_finite, encoder_tau, ucb_regularization, ucb_momentum, ucb_update_interval)
+        if _init_setup_model:
+            self._setup_model()
 
     def _store_target_settings(
         self,

@@ -6,6 +6,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 
@@ -29,6 +30,15 @@ class TanhRescale(nn.Module):
 
     def extra_repr(self) -> str:
         return f"low={self.low}, high={self.high}"
+
+
+def layer_norm_mlp(
+    input_dim: int, output_dim: int, net_arch: list[int], activation_fn: type[nn.Module], squash_output: bool = False
+) -> nn.Sequential:
+    """SB3's ``create_mlp`` with LayerNorm after each hidden linear layer (the 2025 code's actors); ``output_dim`` -1: none."""
+    return nn.Sequential(
+        *create_mlp(input_dim, output_dim, net_arch, activation_fn, squash_output, post_linear_modules=[nn.LayerNorm])
+    )
 
 
 def orthogonal_init(module: nn.Module) -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
@@ -14,9 +13,8 @@ from stable_baselines3.sac import SAC
 from typing_extensions import Unpack
 
 from sb3_diffrep.common.algorithm import StepInputs
-from sb3_diffrep.common.settings import DiffRepKwargs, DiffRepSettings
+from sb3_diffrep.common.settings import DiffRepKwargs
 from sb3_diffrep.common.target_critic import TargetCriticAlgorithm
-from sb3_diffrep.common.validation import check_action_space
 from sb3_diffrep.diffrep_sac.policies import (
     CnnPolicy,
     DiffRepCritic,
@@ -180,11 +178,6 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
         _init_setup_model: bool = True,
         **diffrep_kwargs: Unpack[DiffRepKwargs],
     ):
-        settings, policy_kwargs = DiffRepSettings.resolve(variant, dict(diffrep_kwargs), policy_kwargs)
-        if env is not None:
-            # Make the env here (as SB3 would) to give a clear error for unsupported action spaces.
-            env = maybe_make_env(env, verbose)
-            check_action_space(env.action_space)
         super().__init__(
             policy,
             env,
@@ -213,12 +206,15 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
             verbose=verbose,
             seed=seed,
             device=device,
-            _init_setup_model=False,
+            variant=variant,
+            encoder_tau=encoder_tau,
+            ucb_regularization=ucb_regularization,
+            ucb_momentum=ucb_momentum,
+            ucb_update_interval=ucb_update_interval,
+            check_finite=check_finite,
+            _init_setup_model=_init_setup_model,
+            **diffrep_kwargs,
         )
-        self.variant = variant
-        self._store_target_settings(settings, check_finite, encoder_tau, ucb_regularization, ucb_momentum, ucb_update_interval)
-        if _init_setup_model:
-            self._setup_model()
 
     def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:
         """SAC's order: ``a_π ~ π(·|s)`` and the temperature update before the critic."""

@@ -11,7 +11,6 @@ from stable_baselines3.common.torch_layers import (
     CombinedExtractor,
     FlattenExtractor,
     NatureCNN,
-    create_mlp,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
@@ -26,10 +25,9 @@ from sb3_diffrep.common.policies import (
     RepresentationOptions,
     RepresentationPolicyMixin,
     TargetCriticPolicyMixin,
-    default_optimizer_kwargs,
 )
 from sb3_diffrep.common.settings import PSI_TARGET_MODES
-from sb3_diffrep.common.torch_layers import TanhRescale, orthogonal_init
+from sb3_diffrep.common.torch_layers import TanhRescale, layer_norm_mlp, orthogonal_init
 from sb3_diffrep.common.validation import check_action_space, check_arch, check_bool, check_positive_int
 
 __all__ = [
@@ -79,9 +77,7 @@ class DiffRepActor(Actor):
         self.layer_norm = layer_norm
         self.ortho_init = ortho_init
         if layer_norm:
-            self.latent_pi = nn.Sequential(
-                *create_mlp(self.features_dim, -1, self.net_arch, self.activation_fn, post_linear_modules=[nn.LayerNorm])
-            )
+            self.latent_pi = layer_norm_mlp(self.features_dim, -1, self.net_arch, self.activation_fn)
         if self.log_std_bounds is not None:
             if self.use_sde:
                 raise ValueError("policy_kwargs['actor_log_std_bounds'] cannot be combined with use_sde=True")
@@ -204,13 +200,8 @@ class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc
     ):
         check_action_space(action_space)
         check_bool("policy_kwargs['share_features_extractor']", share_features_extractor)
-        self._set_critic_options(
-            net_arch, critic_net_arch, n_critics, psi_target_mode, critic_trains_psi, diffusion_target_keys
-        )
-        self._set_representation_options(reward_net_arch=self.critic_net_arch, **representation_options)
         self.actor_log_std_bounds = actor_log_std_bounds
         self.actor_layer_norm, self.actor_ortho_init = actor_layer_norm, actor_ortho_init
-        optimizer_kwargs = default_optimizer_kwargs(optimizer_class, optimizer_kwargs)
         super().__init__(
             observation_space,
             action_space,
@@ -228,6 +219,11 @@ class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc
             optimizer_kwargs=optimizer_kwargs,
             n_critics=n_critics,
             share_features_extractor=share_features_extractor,
+            critic_net_arch=critic_net_arch,
+            psi_target_mode=psi_target_mode,
+            critic_trains_psi=critic_trains_psi,
+            diffusion_target_keys=diffusion_target_keys,
+            **representation_options,
         )
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -260,8 +256,6 @@ class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc
         data = super()._get_constructor_parameters()
         data.update(
             share_features_extractor=self.share_features_extractor,
-            normalize_images=self.normalize_images,
-            **self._critic_constructor_parameters(),
             actor_log_std_bounds=self.actor_log_std_bounds,
             actor_layer_norm=self.actor_layer_norm,
             actor_ortho_init=self.actor_ortho_init,
