@@ -26,9 +26,8 @@ from sb3_diffrep.common.bonus import EllipticalBonus
 from sb3_diffrep.common.losses import orthonormality_regularizer
 from sb3_diffrep.common.policies import DiffRepCritic, PsiNetwork, TargetCriticPolicyMixin
 from sb3_diffrep.common.rff import RFFHead
-from sb3_diffrep.common.settings import RENAMED_SETTINGS, DiffRepSettings
+from sb3_diffrep.common.settings import DiffRepKwargs, DiffRepSettings
 from sb3_diffrep.common.validation import check_action_space, check_fraction
-from sb3_diffrep.common.variants import LIBRARY_DEFAULTS
 
 __all__ = ["TargetCriticAlgorithm"]
 
@@ -113,9 +112,10 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
             algorithm's keyword arguments
         """
         name = type(self).__name__
-        settings_given = {key: kwargs.pop(key) for key in list(kwargs) if key in LIBRARY_DEFAULTS or key in RENAMED_SETTINGS}
+        settings_given = {key: kwargs.pop(key) for key in list(kwargs) if key in DiffRepKwargs.__annotations__}
         sb3_init: Any = super().__init__  # the SB3 algorithm's after this core in the bases (SAC's, TD3's)
-        unknown = [key for key in kwargs if key not in inspect.signature(sb3_init).parameters]
+        accepted = inspect.signature(sb3_init).parameters
+        unknown = [key for key in kwargs if key not in accepted]
         if unknown:  # before any env is made, naming this class (as Python would for its own signature)
             raise TypeError(f"{name}.__init__() got an unexpected keyword argument {unknown[0]!r}")
         for key, reason in self.unsupported_settings.items():
