@@ -191,7 +191,8 @@ def test_a_label_whose_settings_change_files_its_new_runs_apart(tmp_path):
     assert all(f"| {name} | 1 |" in summary for name in folders) and "| sac | 1 |" not in summary
     longest = next(name for name, record in zip(folders, records, strict=True) if record["steps"] == 300)
     assert f"compare with `{longest}`, the `sac` runs with most seeds" in summary  # then the most evaluations
-    assert f"| {longest} | 1 | 300 |" in summary and summary.count("| 1.00 |") == 1
+    [row] = [line.strip("| ").split(" | ") for line in summary.splitlines() if line.startswith(f"| {longest} | 1 |")]
+    assert row[2] == "300" and row[-1] == "1.00"  # × SAC: the reference against itself (others may round to 1.00 too)
     main([*arguments(tmp_path, 200, 100), "--algos", "sac", "--baseline-kwargs", TINY_BASELINE])  # nothing to run
     assert {path.name: path.read_bytes() for path in first.iterdir()} == before
 
