@@ -225,3 +225,26 @@ def test_diffrep_sac_spells_out_the_core_defaults():
     sac = inspect.signature(DiffRepSAC.__init__).parameters
     shared = [name for name, param in core.items() if param.kind is param.KEYWORD_ONLY]
     assert len(shared) == 9 and all(sac[name].default == core[name].default for name in shared)
+
+
+def test_the_signature_is_that_of_the_arguments_it_takes():
+    # No constructor of its own, yet help() and the API docs show TD3's arguments with TD3's defaults, then the core's.
+    from stable_baselines3 import TD3
+
+    signature = inspect.signature(DiffRepTD3)
+    td3 = {name: param for name, param in inspect.signature(TD3).parameters.items()}
+    names = list(signature.parameters)
+    assert names[: len(td3)] == list(td3) and names[-1] == "diffrep_kwargs"
+    assert all(signature.parameters[name].default == param.default for name, param in td3.items())
+    assert {"variant", "encoder_tau", "check_finite"} <= {
+        name for name, param in signature.parameters.items() if param.kind is param.KEYWORD_ONLY
+    }
+    signature.bind("MlpPolicy", "Pendulum-v1", 1e-3, variant="spectral2025", representation_updates=2)
+    with pytest.raises(TypeError, match="too many positional"):  # the Diff-SR arguments are keyword-only
+        signature.bind(*range(len(td3) + 1))
+
+    class OwnConstructor(DiffRepTD3):
+        def __init__(self, policy, env, extra: int = 1, **kwargs):
+            super().__init__(policy, env, **kwargs)
+
+    assert list(inspect.signature(OwnConstructor).parameters) == ["policy", "env", "extra", "kwargs"]

@@ -74,6 +74,25 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
     variants: ClassVar[tuple[str | None, ...]] = ()
     #: Diff-SR settings that do not apply to the algorithm, with the reason (an error when one is set)
     unsupported_settings: ClassVar[dict[str, str]] = {}
+    #: The constructor's signature of an algorithm that has none of its own (:meth:`__init_subclass__`)
+    __signature__: ClassVar[inspect.Signature | None]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """
+        Give an algorithm that has no constructor of its own (``DiffRepTD3``) the signature it takes, for ``help()``,
+        IDEs and the API docs: the SB3 algorithm's arguments with their defaults, then this core's keyword-only ones,
+        then the Diff-SR settings (``**diffrep_kwargs``), instead of ``*args, **kwargs``.
+        """
+        super().__init_subclass__(**kwargs)
+        if cls.__init__ is not TargetCriticAlgorithm.__init__:
+            cls.__signature__ = None  # its own constructor's signature (inspect's default)
+            return
+        sb3_parameters = inspect.signature(super().__init__).parameters
+        core_parameters = inspect.signature(TargetCriticAlgorithm.__init__).parameters.values()
+        parameters = [parameter for name, parameter in sb3_parameters.items() if name != "self"]
+        parameters += [p for p in core_parameters if p.kind is p.KEYWORD_ONLY and p.name not in sb3_parameters]
+        settings = inspect.Parameter("diffrep_kwargs", inspect.Parameter.VAR_KEYWORD, annotation="Unpack[DiffRepKwargs]")
+        cls.__signature__ = inspect.Signature([*parameters, settings])
 
     def __init__(
         self,
