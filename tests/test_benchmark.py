@@ -220,6 +220,16 @@ def test_price_of_partial_observability(tmp_path):
     ]
     with pytest.raises(ValueError, match="must be > 0"):
         ratio_of_means_ci(np.array([1.0, 2.0]), np.array([-1.0, -2.0]))
+    # A label of a longer budget also gets its price at the task's shorter budgets (CrossQ's 20K beside 50K runs).
+    masked, full = out / "runs" / "Walker2d-MaskedVel-v5", reference / "runs" / "Walker2d-v5"
+    _write_run(masked / "crossq@00000005", 0, [5000, 10000], [1.0, 2.0])
+    _write_run(masked / "sac@00000006", 0, [5000, 10000, 20000], [1.0, 30.0, 40.0])
+    _write_run(full / "sac@00000007", 0, [5000, 20000], [50.0, 80.0])  # 60 at 10000
+    lines = price_of_partial_observability(out, reference, ["Walker2d-MaskedVel-v5"], ["sac", "crossq"])
+    assert [line.rstrip(" |").split(" | ")[3:7] for line in lines if line.startswith("| Walker2d")] == [
+        ["10000", "30.0 ± 0.0", "60.0 ± 0.0", "0.50 –"],
+        ["20000", "40.0 ± 0.0", "80.0 ± 0.0", "0.50 –"],
+    ]
 
 
 def test_a_profiles_file_of_ones_own_runs_and_bad_files_are_named(tmp_path, capsys):

@@ -14,7 +14,7 @@ from sb3_diffrep.benchmark import CSV_FIELDS, PROFILES, summarize
 from sb3_diffrep.benchmark.algorithms import RunIntervalSAC
 from sb3_diffrep.benchmark.cli import build_parser, plan_runs, select_labels
 from sb3_diffrep.benchmark.spec import prepare_run
-from sb3_diffrep.benchmark.stats import area_under_curve
+from sb3_diffrep.benchmark.stats import area_under_curve, interquartile_mean_ci
 from sb3_diffrep.diffrep_sac import REFERENCE_SAC_KWARGS, DiffRepSAC
 
 ENVS = ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5"]
@@ -213,3 +213,24 @@ def test_steps_to_sac_final_ignores_the_warm_up(tmp_path):
         summary = summarize(tmp_path, ["Ant-v5"], ["sac", label], window=1000)
         row = next(line.split("|") for line in summary.splitlines() if line.startswith(f"| {label} |"))
         assert row[7].strip() == expected
+
+
+def test_labels_of_different_budgets_are_compared_at_each_budget(tmp_path):
+    for seed, curve in enumerate([[10.0, 20.0, 30.0, 40.0], [20.0, 30.0, 40.0, 50.0], [0.0, 10.0, 20.0, 60.0]]):
+        write_run(tmp_path, "Pendulum-v1", "long", seed, zip([1000, 2000, 3000, 4000], curve, [1, 2, 3, 4], strict=True))
+    for seed, curve in enumerate([[5.0, 7.0], [9.0, 11.0]]):  # two seeds: the mean, no interval
+        write_run(tmp_path, "Pendulum-v1", "short", seed, zip([1000, 2000], curve, [1, 2], strict=True))
+    lines = summarize(tmp_path, ["Pendulum-v1"], ["long", "short"], window=1000).splitlines()
+    header = lines.index("| algorithm | 2000 steps | 4000 steps |")
+    table = {line.split(" | ")[0][2:]: line.strip("| ").split(" | ")[1:] for line in lines[header + 2 : header + 4]}
+
+    def iqm_text(values):
+        iqm, low, high = interquartile_mean_ci(np.array(values))
+        return f"{iqm:.1f} [{low:.1f}, {high:.1f}]"
+
+    assert table["long"] == [iqm_text([20.0, 30.0, 10.0]), iqm_text([40.0, 50.0, 60.0])]
+    assert table["short"] == ["9.0 (mean of 2)", "–"]
+    one_budget = tmp_path / "one"
+    write_run(one_budget, "Pendulum-v1", "long", 0, [(1000, 1.0, 1)])
+    write_run(one_budget, "Pendulum-v1", "short", 0, [(1000, 2.0, 1)])
+    assert "at equal env steps" not in summarize(one_budget, ["Pendulum-v1"], ["long", "short"], window=1000)

@@ -1,7 +1,8 @@
 """
 The benchmark's report, from the runs on disk alone: ``summary.md`` (per env, one row per run folder: final return,
 IQM with a bootstrap CI, AUC, env steps to SAC's final return after the warm-up, the paper's last-window mean, env
-steps/s; the return at equal wall-clock; success rates; settings and commits), the curves against env steps and
+steps/s; where the labels' budgets differ, the return of every label at each budget; the return at equal wall-clock;
+success rates; settings and commits), the curves against env steps and
 wall-clock time, and with a ``reference`` folder the price of partial observability of the ``-MaskedVel-v5`` tasks.
 Every column is defined in the docs (``docs/guide/benchmark.md``, "The summary").
 """
@@ -113,6 +114,36 @@ def _warmup(infos: list[dict[str, Any]]) -> int:
     return max((int(info["settings"].get("learning_starts", 0)) for info in infos), default=0)
 
 
+def _iqm_text(values: np.ndarray, fewer: str = "–") -> str:
+    """:return: ``IQM [low, high]`` of per-seed scores (:func:`interquartile_mean_ci`), ``fewer`` for under 3 seeds"""
+    if len(values) < 3:
+        return fewer
+    iqm, low, high = interquartile_mean_ci(values)
+    return f"{iqm:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def _budgets(runs_by_label: dict[str, list[np.ndarray]]) -> list[int]:
+    """:return: The labels' budgets (the env steps of the last evaluation that all seeds of a label have), sorted"""
+    return sorted({min(int(run["step"][-1]) for run in runs) for runs in runs_by_label.values()})
+
+
+def _budget_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
+    """The return of every label at each label's budget, where the budgets differ (see the module docstring)."""
+    budgets = _budgets(runs_by_label)
+    if len(budgets) < 2:
+        return []
+    lines = ["", "Return at equal env steps, at each label's budget (IQM [95% CI] over seeds; the mean of fewer):", ""]
+    lines += ["| algorithm | " + " | ".join(f"{budget} steps" for budget in budgets) + " |", "|---|" + "---|" * len(budgets)]
+    for label, runs in runs_by_label.items():
+        cells = []
+        for budget in budgets:
+            values = np.array([np.interp(budget, run["step"], run["eval_return_mean"]) for run in runs])
+            reached = all(run["step"][-1] >= budget for run in runs)
+            cells.append(_iqm_text(values, f"{values.mean():.1f} (mean of {len(runs)})") if reached else "–")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _row(
     label: str, runs: list[np.ndarray], window: int, sac_final: float | None, speeds: dict[str, float], warmup: int = 0
 ) -> str:
@@ -120,10 +151,6 @@ def _row(
     final = np.array([run["eval_return_mean"][-1] for run in runs])
     windowed = np.array([run["eval_return_mean"][run["step"] > run["step"][-1] - window].mean() for run in runs])
     auc = np.array([area_under_curve(run["step"], run["eval_return_mean"]) for run in runs])
-    iqm_text = "–"
-    if len(runs) >= 3:
-        iqm, low, high = interquartile_mean_ci(final)
-        iqm_text = f"{iqm:.1f} [{low:.1f}, {high:.1f}]"
     reach = "–"
     if sac_final is not None:
         steps, curves = _common(runs, "eval_return_mean")
@@ -133,7 +160,7 @@ def _row(
     budgets = "/".join(str(int(step)) for step in sorted({int(run["step"][-1]) for run in runs}))
     ratio = f"{speeds[label] / speeds['sac']:.2f}" if "sac" in speeds else "–"
     return (
-        f"| {label} | {len(runs)} | {budgets} | {final.mean():.1f} ± {final.std():.1f} | {iqm_text} | "
+        f"| {label} | {len(runs)} | {budgets} | {final.mean():.1f} ± {final.std():.1f} | {_iqm_text(final)} | "
         f"{auc.mean():.1f} ± {auc.std():.1f} | {reach} | {windowed.mean():.1f} ± {windowed.std():.1f} | "
         f"{speeds[label]:.1f} | {ratio} |"
     )
@@ -200,6 +227,7 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
     lines += [
         _row(label, runs, window, sac_final, speeds, _warmup(infos_by_label[label])) for label, runs in runs_by_label.items()
     ]
+    lines += _budget_table(runs_by_label)
     lines += _wallclock_table(runs_by_label)
     lines += _success_table(runs_by_label)
     lines += _settings_section(infos_by_label)
@@ -248,26 +276,30 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
         if base == env_id:
             continue
         observed_runs = finished_runs(reference, base)
-        for label, (masked, _) in finished_runs(out, env_id, algos).items():
-            full = label_runs(observed_runs, label.partition("@")[0])[1]
-            step = min(int(run["step"][-1]) for run in masked)
-            full = [run for run in full if run["step"][-1] >= step]
-            observed = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in full])
-            if len(full) == 0 or observed.mean() <= 0:
-                continue
-            finals = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in masked])
-            ratio, low, high = ratio_of_means_ci(finals, observed)
-            interval = "–" if np.isnan(low) else f"[{low:.2f}, {high:.2f}]"
-            rows.append(
-                f"| {env_id} | {label} | {len(masked)}/{len(full)} | {step} | {finals.mean():.1f} ± {finals.std():.1f} | "
-                f"{observed.mean():.1f} ± {observed.std():.1f} | {ratio:.2f} {interval} |"
-            )
+        masked_runs = {label: runs for label, (runs, _) in finished_runs(out, env_id, algos).items()}
+        budgets = _budgets(masked_runs)
+        for label, masked in masked_runs.items():
+            observed_all = label_runs(observed_runs, label.partition("@")[0])[1]
+            # At its own budget and at every smaller budget of the env's labels (e.g. CrossQ's 20K for the 50K runs)
+            for step in [budget for budget in budgets if budget <= min(int(run["step"][-1]) for run in masked)]:
+                full = [run for run in observed_all if run["step"][-1] >= step]
+                observed = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in full])
+                if len(full) == 0 or observed.mean() <= 0:
+                    continue
+                finals = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in masked])
+                ratio, low, high = ratio_of_means_ci(finals, observed)
+                interval = "–" if np.isnan(low) else f"[{low:.2f}, {high:.2f}]"
+                rows.append(
+                    f"| {env_id} | {label} | {len(masked)}/{len(full)} | {step} | {finals.mean():.1f} ± {finals.std():.1f} | "
+                    f"{observed.mean():.1f} ± {observed.std():.1f} | {ratio:.2f} {interval} |"
+                )
     if not rows:
         return []
     header = [
         "## The price of partial observability",
         "",
-        f"Final return on the masked task over the fully observed task's at the same env step (fully observed runs: "
+        f"Return on the masked task over the fully observed task's at the same env step, at the label's budget and at "
+        f"the env's smaller budgets (fully observed runs: "
         f"`{reference}`); mean ± std over seeds, ratio of the means with a 95% bootstrap interval over both sets of "
         "seeds (1: no loss).",
         "",
