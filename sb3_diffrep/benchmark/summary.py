@@ -209,6 +209,8 @@ def _settings_section(infos_by_label: dict[str, list[dict[str, Any]]]) -> list[s
 
 def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any) -> list[str]:
     """The markdown of one env (and its two plots)."""
+    from matplotlib.ticker import EngFormatter
+
     found = finished_runs(out, env_id, algos)
     runs_by_label = {label: runs for label, (runs, _) in found.items()}
     speeds = {label: float(np.mean([run["env_steps_per_s"][-1] for run in runs])) for label, runs in runs_by_label.items()}
@@ -238,6 +240,7 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
             _plot(axis, _common(runs, field)[1].mean(axis=0), curves, label)
         title = env_id if not suffix else f"{env_id}\n({_WALL_CLOCK_NOTE})"
         axis.set(xlabel=xlabel, ylabel="evaluation return", title=title)
+        axis.xaxis.set_major_formatter(EngFormatter(sep=""))  # 50k, 200k: long budgets' ticks stay apart
         axis.legend()
         # Written whole or not at all: two commands on one folder never leave a torn file.
         write_atomically(
