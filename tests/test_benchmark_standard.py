@@ -41,6 +41,8 @@ def test_committed_runs_are_found_by_the_settings_of_today():
     assert all(task.done for task in standard if task.name in full_grid)
     assert all(task.done for task in standard if task.name in ("diffrep_td3", "td3") and task.env_id != "Ant-v5")
     assert sum(task.done for task in profile_tasks("quick", "--out", str(results / "quick"))) >= 12
+    pomdp = profile_tasks("pomdp", "--out", str(results / "pomdp"))  # ran on b935576, migrated: today's digests
+    assert all(task.done for task in pomdp if task.name in ("diffrep_sac", "sac")) and sum(task.done for task in pomdp) >= 30
 
 
 @pytest.mark.parametrize(
