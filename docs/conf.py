@@ -7,7 +7,7 @@ import sys
 
 sys.path.insert(0, os.path.abspath(".."))
 
-import sb3_diffrep  # noqa: E402
+import sb3_diffrep
 
 project = "sb3-diffrep"
 author = "sb3-diffrep contributors"
@@ -40,13 +40,17 @@ autosummary_imported_members = False
 
 # The projects our API builds on; their names in signatures and docstrings link to their documentation. Offline
 # builds (CI here reaches PyPI only; the tests build with SB3_DIFFREP_DOCS_OFFLINE=1) leave the inventories out.
-intersphinx_mapping = {} if os.environ.get("SB3_DIFFREP_DOCS_OFFLINE") else {
-    "python": ("https://docs.python.org/3", None),
-    "stable_baselines3": ("https://stable-baselines3.readthedocs.io/en/master/", None),
-    "sb3_contrib": ("https://sb3-contrib.readthedocs.io/en/master/", None),
-    "gymnasium": ("https://gymnasium.farama.org/", None),
-    "torch": ("https://docs.pytorch.org/docs/stable/", None),
-}
+intersphinx_mapping = (
+    {}
+    if os.environ.get("SB3_DIFFREP_DOCS_OFFLINE")
+    else {
+        "python": ("https://docs.python.org/3", None),
+        "stable_baselines3": ("https://stable-baselines3.readthedocs.io/en/master/", None),
+        "sb3_contrib": ("https://sb3-contrib.readthedocs.io/en/master/", None),
+        "gymnasium": ("https://gymnasium.farama.org/", None),
+        "torch": ("https://docs.pytorch.org/docs/stable/", None),
+    }
+)
 intersphinx_timeout = 5
 # Links of the markdown pages to files outside the site (the results' CSVs, scripts) are not cross-references.
 suppress_warnings = ["myst.xref_missing", "myst.header"]
