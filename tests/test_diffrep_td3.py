@@ -232,7 +232,7 @@ def test_the_signature_is_that_of_the_arguments_it_takes():
     from stable_baselines3 import TD3
 
     signature = inspect.signature(DiffRepTD3)
-    td3 = {name: param for name, param in inspect.signature(TD3).parameters.items()}
+    td3 = inspect.signature(TD3).parameters
     names = list(signature.parameters)
     assert names[: len(td3)] == list(td3) and names[-1] == "diffrep_kwargs"
     assert all(signature.parameters[name].default == param.default for name, param in td3.items())

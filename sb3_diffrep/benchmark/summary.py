@@ -122,9 +122,19 @@ def _iqm_text(values: np.ndarray, fewer: str = "–") -> str:
     return f"{iqm:.1f} [{low:.1f}, {high:.1f}]"
 
 
+def _budget(runs: list[np.ndarray]) -> int:
+    """:return: A label's budget: the env steps of the last evaluation that all its seeds have"""
+    return min(int(run["step"][-1]) for run in runs)
+
+
 def _budgets(runs_by_label: dict[str, list[np.ndarray]]) -> list[int]:
-    """:return: The labels' budgets (the env steps of the last evaluation that all seeds of a label have), sorted"""
-    return sorted({min(int(run["step"][-1]) for run in runs) for runs in runs_by_label.values()})
+    """:return: The labels' budgets (:func:`_budget`), sorted"""
+    return sorted({_budget(runs) for runs in runs_by_label.values()})
+
+
+def _returns_at(runs: list[np.ndarray], step: int) -> np.ndarray:
+    """:return: Each seed's evaluation return at ``step`` (interpolated linearly between its evaluations)"""
+    return np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in runs])
 
 
 def _budget_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
@@ -137,9 +147,8 @@ def _budget_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     for label, runs in runs_by_label.items():
         cells = []
         for budget in budgets:
-            values = np.array([np.interp(budget, run["step"], run["eval_return_mean"]) for run in runs])
-            reached = all(run["step"][-1] >= budget for run in runs)
-            cells.append(_iqm_text(values, f"{values.mean():.1f} (mean of {len(runs)})") if reached else "–")
+            values = _returns_at(runs, budget) if budget <= _budget(runs) else None
+            cells.append("–" if values is None else _iqm_text(values, f"{values.mean():.1f} (mean of {len(runs)})"))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
 
@@ -284,12 +293,12 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
         for label, masked in masked_runs.items():
             observed_all = label_runs(observed_runs, label.partition("@")[0])[1]
             # At its own budget and at every smaller budget of the env's labels (e.g. CrossQ's 20K for the 50K runs)
-            for step in [budget for budget in budgets if budget <= min(int(run["step"][-1]) for run in masked)]:
+            for step in [budget for budget in budgets if budget <= _budget(masked)]:
                 full = [run for run in observed_all if run["step"][-1] >= step]
-                observed = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in full])
+                observed = _returns_at(full, step)
                 if len(full) == 0 or observed.mean() <= 0:
                     continue
-                finals = np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in masked])
+                finals = _returns_at(masked, step)
                 ratio, low, high = ratio_of_means_ci(finals, observed)
                 interval = "–" if np.isnan(low) else f"[{low:.2f}, {high:.2f}]"
                 rows.append(
