@@ -216,7 +216,8 @@ def test_price_of_partial_observability(tmp_path):
     ratio, low, high = ratio_of_means_ci(np.array([100.0, 200.0]), np.array([300.0, 400.0, 500.0]))
     assert ratio == pytest.approx(150 / 400) and low <= ratio <= high
     assert rows == [
-        f"| Hopper-MaskedVel-v5 | sac | 2/3 | 10000 | 150.0 ± 50.0 | 400.0 ± 81.6 | 0.38 [{low:.2f}, {high:.2f}] |"
+        f"| Hopper-MaskedVel-v5 | sac | sac (not recorded) | 2/3 | 10000 | 150.0 ± 50.0 | 400.0 ± 81.6 | "
+        f"0.38 [{low:.2f}, {high:.2f}] |"
     ]
     with pytest.raises(ValueError, match="must be > 0"):
         ratio_of_means_ci(np.array([1.0, 2.0]), np.array([-1.0, -2.0]))
@@ -226,9 +227,36 @@ def test_price_of_partial_observability(tmp_path):
     _write_run(masked / "sac@00000006", 0, [5000, 10000, 20000], [1.0, 30.0, 40.0])
     _write_run(full / "sac@00000007", 0, [5000, 20000], [50.0, 80.0])  # 60 at 10000
     lines = price_of_partial_observability(out, reference, ["Walker2d-MaskedVel-v5"], ["sac", "crossq"])
-    assert [line.rstrip(" |").split(" | ")[3:7] for line in lines if line.startswith("| Walker2d")] == [
+    assert [line.rstrip(" |").split(" | ")[4:8] for line in lines if line.startswith("| Walker2d")] == [
         ["10000", "30.0 ± 0.0", "60.0 ± 0.0", "0.50 –"],
         ["20000", "40.0 ± 0.0", "80.0 ± 0.0", "0.50 –"],
+    ]
+
+
+def test_the_price_compares_runs_of_the_same_settings_whatever_their_label(tmp_path):
+    import json
+
+    from sb3_diffrep.benchmark.summary import price_of_partial_observability
+
+    def run(folder, settings, final, algorithm="DiffRepSAC"):
+        _write_run(folder, 0, [5000, 10000], [1.0, final])
+        (folder / "seed0.json").write_text(json.dumps(dict(algorithm=algorithm, settings=settings)))
+
+    out, reference = tmp_path / "pomdp", tmp_path / "standard"
+    masked, full = out / "runs" / "Hopper-MaskedVel-v5", reference / "runs" / "Hopper-v5"
+    # The fully observed entry of the same label trains ψ with the critic too; another label has the masked settings.
+    run(masked / "diffrep_sac@00000001", dict(frame_stack="3", env_kwargs="{}", lr="1"), 50.0)
+    run(full / "diffrep_sac@00000002", dict(frame_stack="None", lr="1", critic_trains_psi="True"), 400.0)
+    run(full / "diffrep_sac_detached@00000003", dict(frame_stack="None", env_kwargs="{'x': 1}", lr="1"), 100.0)
+    run(full / "sac_twin@00000004", dict(frame_stack="None", lr="1"), 1000.0, algorithm="SAC")  # not the same algorithm
+    # No folder of the same settings: the same label's, with what differs named (masked / fully observed).
+    run(masked / "sac@00000005", dict(frame_stack="3", lr="3"), 30.0, algorithm="SAC")
+    run(full / "sac@00000006", dict(frame_stack="None", lr="2", tau="0.01"), 60.0, algorithm="SAC")
+    run(masked / "td3@00000007", dict(lr="1"), 1.0, algorithm="TD3")  # no match and no label of its own: left out
+    lines = price_of_partial_observability(out, reference, ["Hopper-MaskedVel-v5"], ["diffrep_sac", "sac", "td3"])
+    assert [line.split(" | ")[1:3] + line.rstrip(" |").split(" | ")[-1:] for line in lines if line.startswith("| Hopper")] == [
+        ["diffrep_sac", "diffrep_sac_detached (same)", "0.50 –"],
+        ["sac", "sac (differ: lr: 3 / 2, tau: – / 0.01)", "0.50 –"],
     ]
 
 

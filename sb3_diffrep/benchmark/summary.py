@@ -274,10 +274,58 @@ def envs_on_record(out: Path, envs: Sequence[str], order: Sequence[str] = ()) ->
     return [env for env in dict.fromkeys([*order, *sorted(wanted)]) if env in wanted]
 
 
+#: Recorded settings that belong to the task, not to the algorithm: the masked task's observation history
+#: (``frame_stack``) and each env's own options (``env_kwargs``). The price compares runs equal in everything else.
+TASK_SETTINGS = frozenset({"frame_stack", "env_kwargs"})
+
+
+def _algorithm_settings(infos: list[dict[str, Any]]) -> dict[str, str] | None:
+    """:return: Seed 0's algorithm class and settings (its ``seed<k>.json``) less :data:`TASK_SETTINGS`; None unrecorded"""
+    if not infos or "settings" not in infos[0]:
+        return None
+    settings = {key: value for key, value in infos[0]["settings"].items() if key not in TASK_SETTINGS}
+    return {"algorithm": infos[0].get("algorithm", ""), **settings}
+
+
+def fully_observed_match(
+    label: str, masked_infos: list[dict[str, Any]], observed: dict[str, tuple[list[np.ndarray], list[dict[str, Any]]]]
+) -> tuple[str, list[np.ndarray], str]:
+    """
+    The fully observed runs a masked label's price is taken against.
+
+    :param label: The masked runs' name (:func:`finished_runs`)
+    :param masked_infos: Their ``seed<k>.json``
+    :param observed: :func:`finished_runs` of the fully observed task
+    :return: ``(name, runs, settings)``: the folder whose algorithm and settings are the masked runs' but for
+        :data:`TASK_SETTINGS` (under any label, the same label's first), ``settings="same"``; else the same label's
+        folder (:func:`label_runs`) with ``settings`` naming each setting that differs (``key: masked / fully observed``,
+        ``–`` where one does not set it), or ``"not recorded"`` without both ``seed<k>.json``; ``("", [], "")`` if neither
+    """
+    base = label.partition("@")[0]
+    wanted = _algorithm_settings(masked_infos)
+    if wanted is not None:
+        same = [name for name, (_, infos) in observed.items() if _algorithm_settings(infos) == wanted]
+        if same:
+            name = min(same, key=lambda name: name.partition("@")[0] != base)  # the first of the same label, if any
+            return name, observed[name][0], "same"
+    name, runs = label_runs(observed, base)
+    if not name:
+        return "", [], ""
+    theirs = _algorithm_settings(observed[name][1])
+    if wanted is None or theirs is None:
+        return name, runs, "not recorded"
+    differences = [
+        f"{key}: {wanted.get(key, '–')} / {theirs.get(key, '–')}"
+        for key in sorted(wanted.keys() | theirs.keys())
+        if wanted.get(key) != theirs.get(key)
+    ]
+    return name, runs, "differ: " + ", ".join(differences)
+
+
 def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[str], algos: list[str]) -> list[str]:
     """
     :param out: Results folder with ``-MaskedVel-v5`` runs
-    :param reference: Results folder with the fully observed tasks' runs (same labels)
+    :param reference: Results folder with the fully observed tasks' runs (matched by :func:`fully_observed_match`)
     :param envs: Gymnasium ids (those without a fully observed task are skipped)
     :param algos: Run labels to report first (see :func:`summarize`)
     :return: The markdown section (see the module docstring); empty when no label has both
@@ -288,10 +336,11 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
         if base == env_id:
             continue
         observed_runs = finished_runs(reference, base)
-        masked_runs = {label: runs for label, (runs, _) in finished_runs(out, env_id, algos).items()}
+        masked_found = finished_runs(out, env_id, algos)
+        masked_runs = {label: runs for label, (runs, _) in masked_found.items()}
         budgets = _budgets(masked_runs)
-        for label, masked in masked_runs.items():
-            observed_all = label_runs(observed_runs, label.partition("@")[0])[1]
+        for label, (masked, infos) in masked_found.items():
+            name, observed_all, settings = fully_observed_match(label, infos, observed_runs)
             # At its own budget and at every smaller budget of the env's labels (e.g. CrossQ's 20K for the 50K runs)
             for step in [budget for budget in budgets if budget <= _budget(masked)]:
                 full = [run for run in observed_all if run["step"][-1] >= step]
@@ -302,8 +351,9 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
                 ratio, low, high = ratio_of_means_ci(finals, observed)
                 interval = "–" if np.isnan(low) else f"[{low:.2f}, {high:.2f}]"
                 rows.append(
-                    f"| {env_id} | {label} | {len(masked)}/{len(full)} | {step} | {finals.mean():.1f} ± {finals.std():.1f} | "
-                    f"{observed.mean():.1f} ± {observed.std():.1f} | {ratio:.2f} {interval} |"
+                    f"| {env_id} | {label} | {name} ({settings}) | {len(masked)}/{len(full)} | {step} | "
+                    f"{finals.mean():.1f} ± {finals.std():.1f} | {observed.mean():.1f} ± {observed.std():.1f} | "
+                    f"{ratio:.2f} {interval} |"
                 )
     if not rows:
         return []
@@ -311,12 +361,14 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
         "## The price of partial observability",
         "",
         f"Return on the masked task over the fully observed task's at the same env step, at the label's budget and at "
-        f"the env's smaller budgets (fully observed runs: "
-        f"`{reference}`); mean ± std over seeds, ratio of the means with a 95% bootstrap interval over both sets of "
-        "seeds (1: no loss).",
+        f"the env's smaller budgets (fully observed runs: `{reference}`, those of the same algorithm and settings but "
+        f"for {', '.join(f'`{key}`' for key in sorted(TASK_SETTINGS))}, else the same label's, whose differing settings "
+        "are named: masked / fully observed); mean ± std over seeds, ratio of the means with a 95% bootstrap interval "
+        "over both sets of seeds (1: no loss).",
         "",
-        "| task | algorithm | seeds (masked/full) | env steps | masked | fully observed | ratio [95% CI] |",
-        "|---|---|---|---|---|---|---|",
+        "| task | algorithm | fully observed runs (settings) | seeds (masked/full) | env steps | masked | fully observed "
+        "| ratio [95% CI] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     return [*header, *rows, ""]
 
