@@ -146,6 +146,19 @@ def test_bad_input_names_the_problem(kwargs, error, message):
         DiffRepTD3("MlpPolicy", "Pendulum-v1", **kwargs)
 
 
+def test_an_algorithm_declares_the_settings_it_refuses():
+    # The extension point of TargetCriticAlgorithm (and DiffRepCrossQ): a setting with the only value accepted.
+    class NoRewardHeadTD3(DiffRepTD3):
+        unsupported_settings = {**DiffRepTD3.unsupported_settings, "reward_coef": (0.0, "no reward head here")}
+
+    assert NoRewardHeadTD3("MlpPolicy", "Pendulum-v1", reward_coef=0.0, _init_setup_model=False).reward_coef == 0.0
+    with pytest.raises(ValueError, match=r"NoRewardHeadTD3 does not support reward_coef=0\.1 \(only reward_coef=0\.0"):
+        NoRewardHeadTD3("MlpPolicy", "Pendulum-v1", reward_coef=0.1)
+    with pytest.raises(ValueError, match="TD3 has no temperature"):
+        NoRewardHeadTD3("MlpPolicy", "Pendulum-v1", temperature_loss="alpha")
+    DiffRepTD3("MlpPolicy", "Pendulum-v1", temperature_loss=None, _init_setup_model=False)  # None: the default
+
+
 def test_td3_arguments_reach_td3_and_diffrep_settings_the_core(monkeypatch):
     # DiffRepTD3 has no constructor: TD3's arguments (positional too) go to TD3, the Diff-SR ones to the core.
     kwargs = dict(policy_delay=3, representation_updates=2, ucb_momentum=0.2, policy_kwargs=dict(psi_dim=32, n_critics=3))

@@ -10,6 +10,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.common.diffusion_targets import make_diffusion_target
+from sb3_diffrep.common.validation import check_supported
 from tests.helpers import tiny_kwargs
 
 
@@ -175,3 +176,12 @@ def test_feature_updates_is_a_deprecated_name_of_representation_updates(algorith
     assert model.representation_updates == 3 and not hasattr(model, "feature_updates")
     with pytest.raises(ValueError, match="feature_updates is the old name of representation_updates"):
         cls("MlpPolicy", "Pendulum-v1", **kwargs, feature_updates=3, representation_updates=2)
+
+
+def test_check_supported_refuses_listed_arguments_unless_given_the_accepted_value():
+    unsupported = {"tau": (None, "no target networks"), "ucb_coef": (0.0, "no UCB bonus")}
+    check_supported("Algo", {"ucb_coef": 0.0, "gamma": 0.9}, unsupported)  # the accepted value; an unlisted argument
+    with pytest.raises(ValueError, match=r"^Algo does not support ucb_coef=0\.1 \(only ucb_coef=0\.0 is accepted\): no UCB"):
+        check_supported("Algo", {"ucb_coef": 0.1}, unsupported)
+    with pytest.raises(ValueError, match=r"^Algo does not support tau=0\.005: no target networks$"):
+        check_supported("Algo", {"gamma": 0.9, "tau": 0.005}, unsupported)

@@ -28,7 +28,7 @@ import pathlib
 from collections import defaultdict
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from typing import Any, TypeVar, cast
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -145,6 +145,10 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
     critic_trains_psi: bool
     exploration_epsilon: float
     check_finite: bool
+    #: Arguments the algorithm does not take (Diff-SR settings, or its SB3 base's that have no meaning for it), each
+    #: with the only value it accepts (``None``: none) and why; the constructor refuses them
+    #: (:func:`~sb3_diffrep.common.validation.check_supported`)
+    unsupported_settings: ClassVar[dict[str, tuple[Any, str]]] = {}
     # Read by the shared pieces of the actor-critic update; the algorithm sets them (a setting or a constant).
     critic_loss_coef: float
     temperature_loss: str

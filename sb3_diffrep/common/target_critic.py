@@ -27,7 +27,7 @@ from sb3_diffrep.common.losses import orthonormality_regularizer
 from sb3_diffrep.common.policies import DiffRepCritic, PsiNetwork, TargetCriticPolicyMixin
 from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.common.settings import DiffRepKwargs, DiffRepSettings
-from sb3_diffrep.common.validation import check_action_space, check_fraction
+from sb3_diffrep.common.validation import check_action_space, check_fraction, check_supported
 
 __all__ = ["TargetCriticAlgorithm"]
 
@@ -46,7 +46,7 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
     The Diff-SR core of an SB3 algorithm with target critics (see the module docstring); its policy is a
     :class:`~sb3_diffrep.common.policies.TargetCriticPolicyMixin`. The constructor resolves and stores the settings;
     an algorithm states its own conventions in :attr:`setting_defaults`, :attr:`variants` and
-    :attr:`unsupported_settings`.
+    :attr:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm.unsupported_settings`.
 
     Hooks an algorithm fills, besides :class:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm`'s actor and step hooks:
     :meth:`_next_actions`.
@@ -72,8 +72,6 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
     setting_defaults: ClassVar[dict[str, Any]] = {}
     #: The variants the algorithm takes (``None`` stands for the library defaults); empty: all of them
     variants: ClassVar[tuple[str | None, ...]] = ()
-    #: Diff-SR settings that do not apply to the algorithm, with the reason (an error when one is set)
-    unsupported_settings: ClassVar[dict[str, str]] = {}
     #: The constructor's signature of an algorithm that has none of its own (:meth:`__init_subclass__`)
     __signature__: ClassVar[inspect.Signature | None]
 
@@ -137,9 +135,8 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
         unknown = [key for key in kwargs if key not in accepted]
         if unknown:  # before any env is made, naming this class (as Python would for its own signature)
             raise TypeError(f"{name}.__init__() got an unexpected keyword argument {unknown[0]!r}")
-        for key, reason in self.unsupported_settings.items():
-            if settings_given.get(key) is not None:
-                raise ValueError(f"{name} does not take {key}: {reason}")
+        # A setting given as None is the default (not given).
+        check_supported(name, {k: v for k, v in settings_given.items() if v is not None}, self.unsupported_settings)
         if self.variants and variant not in self.variants:
             raise ValueError(f"{name} takes variant={' or '.join(map(repr, self.variants))}, got {variant!r}")
         # The deprecation warning of an old setting name points at the user's line, above this object's constructors.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,7 @@ __all__ = [
     "check_fraction",
     "check_positive",
     "check_positive_int",
+    "check_supported",
 ]
 
 
@@ -80,3 +82,22 @@ def check_arch(name: str, value: Any, allow_empty: bool = True) -> list[int]:
     if not allow_empty and len(value) == 0:
         raise ValueError(f"{name} must have at least one layer, got {value!r}")
     return list(value)
+
+
+def check_supported(algorithm: str, given: Mapping[str, Any], unsupported: Mapping[str, tuple[Any, str]]) -> None:
+    """
+    Refuse the arguments an algorithm does not take: raise a ``ValueError`` naming ``algorithm``, the argument, its
+    value and the reason for the first of ``given`` that ``unsupported`` lists, unless it has the one value accepted.
+
+    :param algorithm: The algorithm's name, for the message
+    :param given: The arguments given (name: value)
+    :param unsupported: For each argument the algorithm does not take, the only value it accepts (``None``: none)
+        and why, e.g. ``{"tau": (None, "CrossQ has no target networks")}``
+    """
+    for name, value in given.items():
+        if name not in unsupported:
+            continue
+        accepted, reason = unsupported[name]
+        if accepted is None or value != accepted:
+            allowed = "" if accepted is None else f" (only {name}={accepted!r} is accepted)"
+            raise ValueError(f"{algorithm} does not support {name}={value!r}{allowed}: {reason}")

@@ -36,7 +36,7 @@ from typing_extensions import Unpack
 from sb3_diffrep.common.algorithm import DiffRepAlgorithm, StepInputs
 from sb3_diffrep.common.policies import DiffRepRepresentation
 from sb3_diffrep.common.settings import DiffRepKwargs, DiffRepSettings
-from sb3_diffrep.common.validation import check_action_space, check_bool
+from sb3_diffrep.common.validation import check_action_space, check_bool, check_supported
 from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQCritic, DiffRepCrossQPolicy, MlpPolicy, check_observation_space
 
 #: Diff-SR settings of DiffRepSAC that DiffRepCrossQ fixes, with the value it uses.
@@ -49,8 +49,9 @@ FIXED_SETTINGS: dict[str, Any] = dict(
     temperature_loss="log_alpha",
 )
 
-#: DiffRepSAC arguments that DiffRepCrossQ refuses (unless given the value it uses), and why.
-_REFUSED: dict[str, tuple[Any, str]] = {
+#: DiffRepSAC arguments that DiffRepCrossQ refuses (unless given the value it uses), and why
+#: (:attr:`DiffRepCrossQ.unsupported_settings`).
+UNSUPPORTED_SETTINGS: dict[str, tuple[Any, str]] = {
     "tau": (None, "CrossQ has no target networks (no Polyak update)"),
     "target_update_interval": (None, "CrossQ has no target networks"),
     "psi_target_mode": ("online", "CrossQ has no target networks: ψ is online for every critic and actor feature"),
@@ -67,15 +68,12 @@ _REFUSED: dict[str, tuple[Any, str]] = {
 }
 
 
-def _refuse(unsupported: dict[str, Any]) -> None:
-    """Raise for the keyword arguments DiffRepCrossQ does not take, naming each and saying why."""
-    for name, value in unsupported.items():
-        if name not in _REFUSED:
+def _refuse(given: dict[str, Any]) -> None:
+    """Raise for the keyword arguments DiffRepCrossQ does not take: unknown ones, and those it refuses, saying why."""
+    for name in given:
+        if name not in UNSUPPORTED_SETTINGS and name not in DiffRepKwargs.__annotations__:
             raise TypeError(f"DiffRepCrossQ.__init__() got an unexpected keyword argument {name!r}")
-        accepted, reason = _REFUSED[name]
-        if accepted is None or value != accepted:
-            allowed = "" if accepted is None else f" (only {name}={accepted!r} is accepted)"
-            raise ValueError(f"DiffRepCrossQ does not support {name}={value!r}{allowed}: {reason}")
+    check_supported("DiffRepCrossQ", given, UNSUPPORTED_SETTINGS)
 
 
 def _resolve_settings(
@@ -85,13 +83,7 @@ def _resolve_settings(
     :return: DiffRepCrossQ's settings and ``policy_kwargs``: DiffRepSAC's arguments that have no meaning here, or a
         value other than the one CrossQ fixes (:data:`FIXED_SETTINGS`), are refused (:func:`_refuse`)
     """
-    _refuse(
-        {
-            name: value
-            for name, value in diffrep_kwargs.items()
-            if name in _REFUSED or name not in DiffRepKwargs.__annotations__
-        }
-    )
+    _refuse(diffrep_kwargs)
     user_policy_kwargs = dict(policy_kwargs or {})
     if user_policy_kwargs.get("psi_target_mode", "online") != "online":
         _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]})
@@ -184,6 +176,7 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
     policy: DiffRepCrossQPolicy
     critic: DiffRepCrossQCritic  # type: ignore[assignment]
     representation: DiffRepRepresentation
+    unsupported_settings: ClassVar[dict[str, tuple[Any, str]]] = UNSUPPORTED_SETTINGS
     # Fixed (FIXED_SETTINGS): CrossQ's critic loss 0.5·Σ_k MSE and temperature loss −log α·(log π + H̄).
     critic_loss_coef = FIXED_SETTINGS["critic_loss_coef"]
     temperature_loss = FIXED_SETTINGS["temperature_loss"]

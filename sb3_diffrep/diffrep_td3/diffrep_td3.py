@@ -39,7 +39,7 @@ class DiffRepTD3(TargetCriticAlgorithm, TD3):  # type: ignore[misc]  # critic: D
     policy: DiffRepTD3Policy
     setting_defaults: ClassVar[dict[str, Any]] = {"critic_loss_coef": 1.0}
     variants: ClassVar[tuple[str | None, ...]] = (None, "spectral2025")
-    unsupported_settings: ClassVar[dict[str, str]] = {"temperature_loss": "TD3 has no temperature"}
+    unsupported_settings: ClassVar[dict[str, tuple[Any, str]]] = {"temperature_loss": (None, "TD3 has no temperature")}
 
     def _next_actions(self, replay_data: ReplayBufferSamples, step: int) -> tuple[th.Tensor, th.Tensor | None]:
         """Target policy smoothing: ``a′ = clip(μ̄(s′) + clip(ε, −c, c), −1, 1)`` with ``ε ~ N(0, σ²)``; no log π."""
