@@ -261,6 +261,18 @@ def test_bad_arguments_name_the_parameter(kwargs, error, match):
         DiffRepCrossQ("MlpPolicy", "Pendulum-v1", **tiny(**kwargs))
 
 
+def test_a_subclass_declares_the_settings_it_refuses():
+    # DiffRepCrossQ reads its refusals from unsupported_settings, the class attribute every algorithm declares.
+    class NoRewardHeadCrossQ(DiffRepCrossQ):
+        unsupported_settings = {**DiffRepCrossQ.unsupported_settings, "reward_coef": (0.0, "no reward head here")}
+
+    assert NoRewardHeadCrossQ("MlpPolicy", "Pendulum-v1", **tiny(reward_coef=0.0)).reward_coef == 0.0
+    with pytest.raises(ValueError, match=r"does not support reward_coef=0\.1 \(only reward_coef=0\.0 is accepted\)"):
+        NoRewardHeadCrossQ("MlpPolicy", "Pendulum-v1", **tiny(reward_coef=0.1))
+    with pytest.raises(ValueError, match=r"tau=0\.005.*no target networks"):
+        NoRewardHeadCrossQ("MlpPolicy", "Pendulum-v1", **tiny(tau=0.005))
+
+
 def test_accepted_values_of_fixed_settings():
     model = DiffRepCrossQ("MlpPolicy", "Pendulum-v1", psi_target_mode="online", ucb_coef=0.0, **tiny())
     assert not hasattr(model, "psi_target_mode")

@@ -68,25 +68,33 @@ UNSUPPORTED_SETTINGS: dict[str, tuple[Any, str]] = {
 }
 
 
-def _refuse(given: dict[str, Any]) -> None:
-    """Raise for the keyword arguments DiffRepCrossQ does not take: unknown ones, and those it refuses, saying why."""
+def _refuse(given: dict[str, Any], unsupported: dict[str, tuple[Any, str]]) -> None:
+    """
+    Raise for the keyword arguments DiffRepCrossQ does not take: unknown ones, and those it refuses, saying why.
+
+    :param given: The keyword arguments given
+    :param unsupported: The algorithm's :attr:`~DiffRepCrossQ.unsupported_settings`
+    """
     for name in given:
-        if name not in UNSUPPORTED_SETTINGS and name not in DiffRepKwargs.__annotations__:
+        if name not in unsupported and name not in DiffRepKwargs.__annotations__:
             raise TypeError(f"DiffRepCrossQ.__init__() got an unexpected keyword argument {name!r}")
-    check_supported("DiffRepCrossQ", given, UNSUPPORTED_SETTINGS)
+    check_supported("DiffRepCrossQ", given, unsupported)
 
 
 def _resolve_settings(
-    diffrep_kwargs: dict[str, Any], policy_kwargs: dict[str, Any] | None
+    diffrep_kwargs: dict[str, Any], policy_kwargs: dict[str, Any] | None, unsupported: dict[str, tuple[Any, str]]
 ) -> tuple[DiffRepSettings, dict[str, Any]]:
     """
+    :param diffrep_kwargs: The Diff-SR keyword arguments given
+    :param policy_kwargs: The ``policy_kwargs`` given
+    :param unsupported: The algorithm's :attr:`~DiffRepCrossQ.unsupported_settings`
     :return: DiffRepCrossQ's settings and ``policy_kwargs``: DiffRepSAC's arguments that have no meaning here, or a
         value other than the one CrossQ fixes (:data:`FIXED_SETTINGS`), are refused (:func:`_refuse`)
     """
-    _refuse(diffrep_kwargs)
+    _refuse(diffrep_kwargs, unsupported)
     user_policy_kwargs = dict(policy_kwargs or {})
     if user_policy_kwargs.get("psi_target_mode", "online") != "online":
-        _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]})
+        _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]}, unsupported)
     settings, policy_kwargs = DiffRepSettings.resolve(
         None, {**diffrep_kwargs, **FIXED_SETTINGS}, user_policy_kwargs, "DiffRepCrossQ", stacklevel=4
     )
@@ -213,7 +221,7 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
         _init_setup_model: bool = True,
         **diffrep_kwargs: Unpack[DiffRepKwargs],
     ):
-        settings, policy_kwargs = _resolve_settings(dict(diffrep_kwargs), policy_kwargs)
+        settings, policy_kwargs = _resolve_settings(dict(diffrep_kwargs), policy_kwargs, self.unsupported_settings)
         env = self._checked_env(policy, env, policy_delay, verbose)
         super().__init__(
             policy,
