@@ -221,6 +221,10 @@ def test_price_of_partial_observability(tmp_path):
     ]
     with pytest.raises(ValueError, match="must be > 0"):
         ratio_of_means_ci(np.array([1.0, 2.0]), np.array([-1.0, -2.0]))
+    # A positive mean over a seed <= 0: resamples of the denominator reach a mean <= 0, so there is no interval.
+    ratio, low, high = ratio_of_means_ci(np.array([100.0, 200.0]), np.array([-2.0, 400.0, 420.0]))
+    assert ratio == pytest.approx(150 / (818 / 3)) and np.isnan(low) and np.isnan(high)
+    assert not np.isnan(ratio_of_means_ci(np.array([100.0, 200.0]), np.array([2.0, 400.0, 420.0]))[1])
     # A label of a longer budget also gets its price at the task's shorter budgets (CrossQ's 20K beside 50K runs).
     masked, full = out / "runs" / "Walker2d-MaskedVel-v5", reference / "runs" / "Walker2d-v5"
     _write_run(masked / "crossq@00000005", 0, [5000, 10000], [1.0, 2.0])

@@ -61,7 +61,9 @@ def ratio_of_means_ci(numerator: np.ndarray, denominator: np.ndarray, seed: int 
     :param numerator: One score per seed
     :param denominator: One score per seed (its mean must be > 0)
     :param seed: Seed of the bootstrap
-    :return: ``(ratio, low, high)``; the interval is ``(nan, nan)`` when a sample has fewer than 2 seeds
+    :return: ``(ratio, low, high)``; the interval is ``(nan, nan)`` when a sample has fewer than 2 seeds, or when a
+        seed of the denominator is <= 0: resamples of it then reach a mean <= 0, where the ratio diverges or flips sign,
+        so the percentile interval would mean nothing
     :raises ValueError: If the denominator's mean is not positive (a ratio of returns then means nothing)
     """
     from scipy import stats
@@ -72,7 +74,7 @@ def ratio_of_means_ci(numerator: np.ndarray, denominator: np.ndarray, seed: int 
     def ratio(top: np.ndarray, bottom: np.ndarray, axis: int = -1) -> np.ndarray:
         return np.mean(top, axis=axis) / np.mean(bottom, axis=axis)
 
-    if min(len(numerator), len(denominator)) < 2:
+    if min(len(numerator), len(denominator)) < 2 or np.min(denominator) <= 0:
         return float(ratio(numerator, denominator)), float("nan"), float("nan")
     result = stats.bootstrap(
         (numerator, denominator), ratio, n_resamples=2000, confidence_level=0.95, method="percentile", random_state=seed

@@ -364,7 +364,8 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
         f"the env's smaller budgets (fully observed runs: `{reference}`, those of the same algorithm and settings but "
         f"for {', '.join(f'`{key}`' for key in sorted(TASK_SETTINGS))}, else the same label's, whose differing settings "
         "are named: masked / fully observed); mean ± std over seeds, ratio of the means with a 95% bootstrap interval "
-        "over both sets of seeds (1: no loss).",
+        "over both sets of seeds (1: no loss; no interval, –, with fewer than 2 seeds on a side or a fully observed seed "
+        "<= 0, whose resamples can have a mean near or below 0).",
         "",
         "| task | algorithm | fully observed runs (settings) | seeds (masked/full) | env steps | masked | fully observed "
         "| ratio [95% CI] |",
