@@ -185,3 +185,20 @@ def test_check_supported_refuses_listed_arguments_unless_given_the_accepted_valu
         check_supported("Algo", {"ucb_coef": 0.1}, unsupported)
     with pytest.raises(ValueError, match=r"^Algo does not support tau=0\.005: no target networks$"):
         check_supported("Algo", {"gamma": 0.9, "tau": 0.005}, unsupported)
+
+
+@pytest.mark.parametrize(
+    "policy_class, algorithm",
+    [
+        ("sb3_diffrep.diffrep_sac.policies.DiffRepSACPolicy", "DiffRepSAC"),
+        ("sb3_diffrep.diffrep_crossq.policies.DiffRepCrossQPolicy", "DiffRepCrossQ"),
+        ("sb3_diffrep.diffrep_td3.policies.DiffRepTD3Policy", "DiffRepTD3"),
+    ],
+)
+def test_policies_built_directly_refuse_discrete_actions_naming_their_algorithm(policy_class, algorithm):
+    import importlib
+
+    module, name = policy_class.rsplit(".", 1)
+    policy = getattr(importlib.import_module(module), name)
+    with pytest.raises(ValueError, match=rf"^{algorithm} supports Box \(continuous\) action spaces only, got Discrete\(3\)"):
+        policy(spaces.Box(-1, 1, (2,)), spaces.Discrete(3), lambda _: 1e-3)

@@ -57,7 +57,7 @@ def check_bool(name: str, value: Any) -> bool:
     return bool(value)
 
 
-def check_action_space(action_space: spaces.Space, algorithm: str = "DiffRepSAC") -> spaces.Box:
+def check_action_space(action_space: spaces.Space, algorithm: str) -> spaces.Box:
     """:return: ``action_space`` if it is a ``Box``; raise a ``ValueError`` that names it (and ``algorithm``) otherwise"""
     if not isinstance(action_space, spaces.Box):
         raise ValueError(f"{algorithm} supports Box (continuous) action spaces only, got {action_space}")
