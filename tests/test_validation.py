@@ -11,6 +11,9 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from sb3_diffrep import DiffRepSAC
 from sb3_diffrep.common.diffusion_targets import make_diffusion_target
 from sb3_diffrep.common.validation import check_supported
+from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQPolicy
+from sb3_diffrep.diffrep_sac.policies import DiffRepSACPolicy
+from sb3_diffrep.diffrep_td3.policies import DiffRepTD3Policy
 from tests.helpers import tiny_kwargs
 
 
@@ -188,17 +191,9 @@ def test_check_supported_refuses_listed_arguments_unless_given_the_accepted_valu
 
 
 @pytest.mark.parametrize(
-    "policy_class, algorithm",
-    [
-        ("sb3_diffrep.diffrep_sac.policies.DiffRepSACPolicy", "DiffRepSAC"),
-        ("sb3_diffrep.diffrep_crossq.policies.DiffRepCrossQPolicy", "DiffRepCrossQ"),
-        ("sb3_diffrep.diffrep_td3.policies.DiffRepTD3Policy", "DiffRepTD3"),
-    ],
+    "policy, algorithm",
+    [(DiffRepSACPolicy, "DiffRepSAC"), (DiffRepCrossQPolicy, "DiffRepCrossQ"), (DiffRepTD3Policy, "DiffRepTD3")],
 )
-def test_policies_built_directly_refuse_discrete_actions_naming_their_algorithm(policy_class, algorithm):
-    import importlib
-
-    module, name = policy_class.rsplit(".", 1)
-    policy = getattr(importlib.import_module(module), name)
+def test_policies_built_directly_refuse_discrete_actions_naming_their_algorithm(policy, algorithm):
     with pytest.raises(ValueError, match=rf"^{algorithm} supports Box \(continuous\) action spaces only, got Discrete\(3\)"):
         policy(spaces.Box(-1, 1, (2,)), spaces.Discrete(3), lambda _: 1e-3)
