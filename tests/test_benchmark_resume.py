@@ -302,3 +302,129 @@ def test_recurrent_ppo_run_interrupted_after_a_checkpoint_resumes_exactly(tmp_pa
     assert [row[0] for row in rows(reference)] == [100, 200, 300]  # the last rollout runs to step 320: none there
     settings = json.loads(reference.csv_path.with_suffix(".json").read_text())["settings"]
     assert settings["frame_stack"] == "None" and settings["policy"] == "MlpLstmPolicy"
+
+
+CALLBACKS = "stable_baselines3.common.callbacks"
+
+
+def _sac_entry_with(**keys):
+    """A label's entry function: rl_zoo3's SAC entry with ``keys`` over it (wrappers, callbacks)."""
+    return lambda env_id: {**zoo_entry("sac", env_id), **keys}
+
+
+def test_the_digest_covers_wrappers_and_callbacks_and_not_the_order_of_keys(tmp_path):
+    """Every setting that changes a run is in its digest (the entry's wrappers and callbacks); key order is not."""
+    from torch import nn
+
+    def folder(label: Label) -> str:
+        return make_spec(label, tmp_path).folder_name
+
+    plain = folder(Label("sac"))
+    one_order = folder(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16], activation_fn=nn.ReLU))))
+    other_order = folder(Label("sac", overrides=dict(policy_kwargs=dict(activation_fn=nn.ReLU, net_arch=[16]))))
+    assert one_order == other_order != plain
+    nested = [{"gymnasium.wrappers.TimeAwareObservation": {"flatten": True, "normalize_time": False}}]
+    reordered = [{"gymnasium.wrappers.TimeAwareObservation": {"normalize_time": False, "flatten": True}}]
+    assert folder(Label("sac", task={"env_wrapper": nested})) == folder(Label("sac", task={"env_wrapper": reordered}))
+    changed = {
+        "env_wrapper": Label("sac", task={"env_wrapper": "gymnasium.wrappers.ClipAction"}),
+        "env_wrapper kwargs": Label("sac", task={"env_wrapper": [{"gymnasium.wrappers.TimeAwareObservation": {}}]}),
+        "vec_env_wrapper": Label("sac", entry=_sac_entry_with(vec_env_wrapper="stable_baselines3.common.vec_env.VecCheckNan")),
+        "callback": Label(
+            "sac",
+            entry=_sac_entry_with(
+                callback=[{"stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes": {"max_episodes": 5}}]
+            ),
+        ),
+    }
+    folders = {name: folder(label) for name, label in changed.items()}
+    assert len({plain, *folders.values()}) == 1 + len(changed), folders
+    settings = make_spec(changed["vec_env_wrapper"], tmp_path).settings
+    assert settings["vec_env_wrapper"] == "stable_baselines3.common.vec_env.VecCheckNan"
+
+
+def test_a_run_stopped_by_a_callback_is_not_finished(tmp_path):
+    """A callback that ends training early gives an unfinished run: not ``.done``, reported, not run again."""
+    from sb3_diffrep.benchmark.executors import run_all
+    from sb3_diffrep.benchmark.summary import summarize
+
+    stopper = [{f"{CALLBACKS}.StopTrainingOnMaxEpisodes": {"max_episodes": 1}}]
+    label = Label("sac", entry=_sac_entry_with(callback=stopper), overrides=dict(policy_kwargs=dict(net_arch=[16])))
+    stopped, finished = make_spec(label, tmp_path, steps=400), make_spec(label, tmp_path, seed=1, steps=400)
+    finished = dataclasses.replace(finished, label=Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]))))
+    finished = dataclasses.replace(finished, settings=run_settings(finished.label, "Pendulum-v1", 400))
+    assert run_one(stopped) == 200  # Pendulum's episodes are 200 steps long
+    assert not stopped.done and stopped.stopped
+    record = json.loads(stopped.csv_path.with_suffix(".json").read_text())
+    assert record["finished"] is False and record["stopped_early_at"] == 200
+    assert [row[0] for row in evaluations(tmp_path, "sac")] == [100, 200]
+    problems = run_all([stopped, finished])  # the stopped run is not run again; the other runs
+    assert finished.done and problems == [f"{stopped}: stopped early before (seed<k>.stopped), not run again"]
+    summary = summarize(tmp_path, ["Pendulum-v1"], ["sac"], 200)
+    assert f"- `{stopped.folder_name}` seed 0: env step 200 of 400" in summary
+    assert "| sac | 1 | 400 |" in summary  # the finished seed alone (the only folder with one), at its budget
+
+
+def test_a_wrapper_that_ends_episodes_above_the_monitor_is_refused_instead_of_hanging(tmp_path):
+    """A task ``env_wrapper`` that ends episodes sits above the Monitor: the run raises at once, it never hangs."""
+
+    def timeout(*_):
+        raise TimeoutError("the run hangs")
+
+    label = Label("sac", task={"env_wrapper": [{"gymnasium.wrappers.TimeLimit": {"max_episode_steps": 50}}]})
+    spec = make_spec(dataclasses.replace(label, overrides=dict(policy_kwargs=dict(net_arch=[16]))), tmp_path, steps=200)
+    previous = signal.signal(signal.SIGALRM, timeout)
+    signal.alarm(120)
+    try:
+        with pytest.raises(ValueError, match=r"env_wrapper .*TimeLimit.* ended an episode that the Monitor below it"):
+            run_one(spec)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    assert not spec.done
+
+
+def test_the_benchmark_builds_entries_with_the_zoo_entry_points_fixes(tmp_path):
+    """One ExperimentManager for the zoo and the benchmark: ParallelTrainCallback for any algorithm, eval env kwargs."""
+    import sb3_diffrep.zoo
+    from sb3_diffrep.benchmark.config import ZooEntry
+
+    entry = {**zoo_entry("sac", "Pendulum-v1"), "callback": "rl_zoo3.callbacks.ParallelTrainCallback"}
+    entry["env_kwargs"] = {"g": 9.0}
+    zoo = ZooEntry("sac", "Pendulum-v1", entry, n_timesteps=100)
+    assert isinstance(zoo, sb3_diffrep.zoo.DiffRepExperimentManager)
+    assert [type(callback) for callback in zoo.callbacks] == [sb3_diffrep.zoo.ParallelTrainCallback]
+    assert zoo.eval_env_kwargs == {"g": 9.0}
+    assert zoo.make_env(0, eval_env=True).get_attr("g") == [9.0]
+
+
+def test_migration_files_runs_of_older_digests_under_todays(tmp_path):
+    """A run filed under the digest of older code (nested settings in insertion order) moves to today's folder."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "scripts"))
+    try:
+        import migrate_results_layout
+    finally:
+        sys.path.pop(0)
+    from torch import nn
+
+    spec = make_spec(Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16], activation_fn=nn.Tanh))), tmp_path)
+    run_one(spec)
+    today = {path.name: path.read_bytes() for path in spec.csv_path.parent.iterdir()}
+    record = json.loads(spec.csv_path.with_suffix(".json").read_text())
+    assert (
+        record["settings"]["policy_kwargs"]
+        == "{'activation_fn': <class 'torch.nn.modules.activation.Tanh'>, 'net_arch': [16]}"
+    )
+    old = spec.csv_path.parent.with_name("sac@0badcafe")  # as 0.2 wrote it: the dict in the order it was given
+    spec.csv_path.parent.rename(old)
+    record["settings"]["policy_kwargs"] = "{'net_arch': [16], 'activation_fn': <class 'torch.nn.modules.activation.Tanh'>}"
+    (old / "seed0.json").write_text(json.dumps(record))
+    migrate_results_layout.main([str(tmp_path)])
+    assert (
+        not old.exists() and {path.name: path.read_bytes() for path in spec.csv_path.parent.iterdir()}.keys() == today.keys()
+    )
+    moved = {path.name: path.read_bytes() for path in spec.csv_path.parent.iterdir()}
+    assert moved["seed0.csv"] == today["seed0.csv"]
+    assert json.loads(moved["seed0.json"]) == json.loads(today["seed0.json"])
+    migrate_results_layout.main([str(tmp_path)])  # nothing left to move
+    assert {path.name: path.read_bytes() for path in spec.csv_path.parent.iterdir()} == moved

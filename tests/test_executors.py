@@ -92,10 +92,31 @@ def test_the_process_pool_retries_the_runs_of_a_dead_worker(tmp_path, monkeypatc
     assert outcome == ("error", "its worker process died (1 tries)")
 
 
-def _die_once(task, threads):
+def _die_once(task, threads, started=None):
     """Kill this worker process the first time (a marker file records it), then report the run done."""
+    if started is not None:
+        started.touch()
     marker = os.environ["SB3_DIFFREP_TEST_MARKER"]
     if not os.path.exists(marker):
         open(marker, "w").close()
+        os._exit(1)
+    return "done", 0.0
+
+
+def test_a_queued_run_lost_with_a_dead_worker_keeps_its_tries(tmp_path, monkeypatch):
+    """A run waiting in the pool's call queue (``Future.running()`` already) when a worker dies was not started: it is
+    tried again without spending a try; the run that killed its worker spends its own."""
+    first, second = make_spec(Label("sac"), tmp_path), make_spec(Label("sac"), tmp_path, seed=1)
+    monkeypatch.setattr("sb3_diffrep.benchmark.executors.execute", _die_on_seed_0)
+    outcomes = dict((spec.seed, outcome) for spec, outcome in ProcessPoolExecutor(1, 1, max_retries=0).map([first, second]))
+    assert outcomes == {0: ("error", "its worker process died (1 tries)"), 1: ("done", 0.0)}
+
+
+def _die_on_seed_0(task, threads, started=None):
+    """Kill this worker process on seed 0 (after a pause, so that seed 1 sits in the pool's call queue meanwhile)."""
+    if started is not None:
+        started.touch()
+    if task.seed == 0:
+        time.sleep(1.0)
         os._exit(1)
     return "done", 0.0

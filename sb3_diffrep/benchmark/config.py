@@ -1,7 +1,9 @@
 """
 From a zoo YAML entry to constructor keyword arguments and envs, by rl_zoo3's own preprocessing.
 
-:class:`ZooEntry` is rl_zoo3's ``ExperimentManager`` used as a preprocessor: its ``_preprocess_hyperparams``
+:class:`ZooEntry` is the zoo entry point's ``ExperimentManager`` (:class:`sb3_diffrep.zoo.DiffRepExperimentManager`,
+rl_zoo3's with this package's fixes: the evaluation env on the entry's ``env_kwargs``, ``ParallelTrainCallback`` for
+every algorithm) used as a preprocessor: its ``_preprocess_hyperparams``
 (``lin_``/constant schedules, ``train_freq`` lists, ``normalize``, ``policy_kwargs``/``replay_buffer_class``/
 ``replay_buffer_kwargs`` strings, ``monitor_kwargs``, ``env_kwargs``, ``frame_stack``, dotted ``policy`` paths,
 ``env_wrapper``, ``vec_env_wrapper``, ``callback``), its ``_preprocess_action_noise`` (``noise_type``/``noise_std``)
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import os
 import re
 import warnings
@@ -22,16 +25,19 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 import yaml
-from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_diffrep.envs import base_env_id, register_robotics_envs
 from sb3_diffrep.registry import DIFFREP_ALGORITHMS
-from sb3_diffrep.zoo import shipped_config_path
+from sb3_diffrep.zoo import DiffRepExperimentManager, shipped_config_path
 
 #: Keys of the task definition: taken from the shipped ``diffrep_sac`` entry for every algorithm, where it sets them.
 TASK_KEYS = ("env_kwargs", "frame_stack", "env_wrapper")
+
+#: The zoo keys of an entry that change a run without being constructor arguments: part of a run's settings (as the
+#: YAML gives them) where the entry sets them.
+WRAPPER_KEYS = ("env_wrapper", "vec_env_wrapper", "callback")
 
 
 def _earlier_versions(env_id: str, keys: list[str]) -> list[str]:
@@ -108,15 +114,50 @@ def merge_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, A
     return merged
 
 
-class ZooEntry(ExperimentManager):
+class EpisodeEndCheck(gym.Wrapper):
     """
-    A YAML entry preprocessed by rl_zoo3's ``ExperimentManager`` (see the module docstring), and the envs it defines.
+    The outermost wrapper of a benchmark env whose entry sets ``env_wrapper``. The zoo puts the entry's wrappers above
+    the ``Monitor`` (``make_vec_env``), and SB3's ``evaluate_policy`` counts the episodes the ``Monitor`` saw end: an
+    episode that a wrapper ends (a shorter ``TimeLimit``) is never counted, so an evaluation would never end. Such an
+    episode end raises a ``ValueError`` that says so, at the first one.
+
+    :param env: The env with the entry's wrappers
+    :param env_id: Gymnasium id (for the message)
+    :param wrappers: The entry's ``env_wrapper`` (for the message)
+    """
+
+    def __init__(self, env: gym.Env, env_id: str, wrappers: Any) -> None:
+        super().__init__(env)
+        self.env_id, self.wrappers = env_id, repr(wrappers)
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        if (terminated or truncated) and "episode" not in info:
+            raise ValueError(
+                f"{self.env_id}: the entry's env_wrapper {self.wrappers} ended an episode that the Monitor below it did "
+                "not see end (the zoo applies env_wrapper above the Monitor), so SB3's evaluate_policy would never "
+                "count it and an evaluation would never end. Set an episode length with env_kwargs: "
+                "{max_episode_steps: N} (gym.make applies it below the Monitor), or register an env id whose wrappers "
+                "end the episode"
+            )
+        return observation, reward, terminated, truncated, info
+
+
+def _wrap_and_check(env: gym.Env, wrapper: Any, env_id: str, wrappers: Any) -> gym.Env:
+    """The zoo's ``env_wrapper`` function, then :class:`EpisodeEndCheck`."""
+    return EpisodeEndCheck(wrapper(env), env_id, wrappers)
+
+
+class ZooEntry(DiffRepExperimentManager):
+    """
+    A YAML entry preprocessed by the zoo entry point's ``ExperimentManager`` (see the module docstring), and the envs it
+    defines.
 
     What is not the zoo's: ``n_envs`` is not used (one training env for every algorithm, the benchmark's protocol);
-    the evaluation env gets the training env's ``env_kwargs`` (the zoo gives its evaluation env only the command
-    line's ``--env-kwargs``/``--eval-env-kwargs``, not the YAML's); nothing is written (no log folder, no monitor
-    files). Like the zoo, a ``vecnormalize.pkl`` found at ``<env id>/vecnormalize.pkl`` under the working directory
-    would be loaded into the envs (``_maybe_normalize`` looks next to the ``-i`` agent, here none).
+    an episode ended by the entry's ``env_wrapper`` raises an error (:class:`EpisodeEndCheck`) instead of an
+    evaluation that never ends; nothing is written (no log folder, no monitor files). Like the zoo, a
+    ``vecnormalize.pkl`` found at ``<env id>/vecnormalize.pkl`` under the working directory would be loaded into the
+    envs (``_maybe_normalize`` looks next to the ``-i`` agent, here none).
 
     :param algo: Algorithm name (the zoo's label; the class is chosen by the caller)
     :param env_id: Gymnasium id (registered)
@@ -131,10 +172,15 @@ class ZooEntry(ExperimentManager):
         super().__init__(argparse.Namespace(), algo, env_id, os.devnull, n_timesteps=n_timesteps, eval_freq=-1, verbose=0)
         entry = copy.deepcopy(entry)
         entry.setdefault("n_timesteps", n_timesteps)
+        #: The entry's wrappers and callbacks as the YAML gives them (part of a run's settings, where set)
+        self.wrapper_settings = {key: entry[key] for key in WRAPPER_KEYS if entry.get(key) is not None}
         hyperparams, self.env_wrapper, self.callbacks, self.vec_env_wrapper = self._preprocess_hyperparams(entry)
+        if self.env_wrapper is not None:
+            self.env_wrapper = functools.partial(
+                _wrap_and_check, wrapper=self.env_wrapper, env_id=env_id, wrappers=self.wrapper_settings["env_wrapper"]
+            )
         if self.n_envs != 1:
             warnings.warn(f"{algo} on {env_id}: the entry's n_envs={self.n_envs} is not used (one training env)")
-        self.eval_env_kwargs = self.env_kwargs
         self.policy: str | type = hyperparams.pop("policy", "MlpPolicy")
         #: Constructor keyword arguments, before the action noise (which needs the env: :meth:`model_kwargs`)
         self.hyperparams = hyperparams

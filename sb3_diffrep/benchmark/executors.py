@@ -9,8 +9,9 @@ Where the runs of a campaign run: an :class:`Executor` takes run specs and yield
   cluster at ``--scheduler``; dask's scheduler reschedules a run lost with its worker (up to
   ``distributed.scheduler.allowed-failures`` times), which resumes from its checkpoint (on a path every worker sees).
 
-An outcome: ``("done", seconds)``, ``("finished", text)`` (by another process meanwhile), ``("locked", text)`` (being
-run by another process) or ``("error", traceback)``: errors a run raises are outcomes, not exceptions.
+An outcome: ``("done", seconds)``, ``("stopped", text)`` (a callback stopped it short of its budget),
+``("finished", text)`` (by another process meanwhile), ``("locked", text)`` (being run by another process) or
+``("error", traceback)``: errors a run raises are outcomes, not exceptions.
 """
 
 from __future__ import annotations
@@ -20,13 +21,16 @@ import ctypes
 import ctypes.util
 import multiprocessing
 import os
+import shutil
 import signal
+import sys
+import tempfile
+import time
 import traceback
 import uuid
 from collections.abc import Generator, Iterator
 from concurrent.futures.process import BrokenProcessPool
-import sys
-import time
+from pathlib import Path
 from typing import Any, Protocol
 
 import torch as th
@@ -40,19 +44,25 @@ Outcome = tuple[str, Any]
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def execute(spec: RunSpec, threads: int = 0) -> Outcome:
+def execute(spec: RunSpec, threads: int = 0, started: Path | None = None) -> Outcome:
     """
     Run one spec where this is called (this process, a pool worker, a dask worker).
 
     :param spec: The run
     :param threads: torch threads (0: leave torch's setting)
+    :param started: A file created first thing, so that the caller knows the run began (a pool's queued call looks
+        running before any worker took it)
     :return: Its outcome
     """
+    if started is not None:
+        started.touch()
     if threads > 0:
         th.set_num_threads(threads)
     start = time.perf_counter()
     try:
-        run_one(spec)
+        reached = run_one(spec)
+        if reached < spec.steps:
+            return "stopped", f"stopped by a callback at env step {reached} of {spec.steps}: not finished"
         return "done", time.perf_counter() - start
     except RunFinishedError as error:
         return "finished", str(error)
@@ -114,9 +124,12 @@ class ProcessPoolExecutor:
         """
         Run ``pending`` in one pool until it ends or breaks.
 
-        :return: The runs lost with a dead worker, to try again: those that had started are charged a try (a run that
-            kills its worker every time uses up its own tries, not the others'); runs still queued are not
+        :return: The runs lost with a dead worker, to try again: those that had started (their worker created their
+            ``started`` file, :func:`execute`) are charged a try (a run that kills its worker every time uses up its
+            own tries, not the others'); runs still queued are not, also those in the pool's call queue, which
+            ``Future.running()`` already reports as running
         """
+        marks = Path(tempfile.mkdtemp(prefix="sb3_diffrep_pool_"))
         pool = concurrent.futures.ProcessPoolExecutor(
             max_workers=self.jobs,
             mp_context=multiprocessing.get_context("spawn"),  # no fork of a process that holds torch's threads
@@ -126,13 +139,11 @@ class ProcessPoolExecutor:
         )
         finished = False
         try:
-            futures = {pool.submit(execute, specs[i], self.threads): i for i in pending}
-            started: set[int] = set()
+            futures = {pool.submit(execute, specs[i], self.threads, marks / str(i)): i for i in pending}
             broken: list[int] = []
             waiting = set(futures)
             while waiting:
                 done, waiting = concurrent.futures.wait(waiting, timeout=1.0, return_when=concurrent.futures.FIRST_COMPLETED)
-                started |= {futures[future] for future in waiting if future.running()}
                 for future in done:
                     try:
                         outcome = future.result()
@@ -148,6 +159,8 @@ class ProcessPoolExecutor:
                 for process in list((pool._processes or {}).values()):
                     process.terminate()
                 pool.shutdown(wait=False, cancel_futures=True)
+            started = {i for i in pending if (marks / str(i)).exists()}
+            shutil.rmtree(marks, ignore_errors=True)
         charged = [i for i in broken if i in started] or broken  # none seen running (it died at once): charge all
         lost = []
         for i in sorted(broken):
@@ -226,18 +239,23 @@ def run_all(specs: list[RunSpec], executor: Executor | None = None) -> list[str]
 
     :param specs: The runs
     :param executor: Where they run (``None``: one after the other here)
-    :return: One line per run that failed or is being run by another process (``KeyboardInterrupt`` stops everything)
+    :return: One line per run that failed, stopped early (now or before) or is being run by another process
+        (``KeyboardInterrupt`` stops everything)
     """
-    todo = [spec for spec in specs if not spec.done]
+    todo = [spec for spec in specs if not (spec.done or spec.stopped)]
     executor = executor or InProcessExecutor()
+    stopped = [spec for spec in specs if spec.stopped]
     print(
-        f"{len(specs) - len(todo)} of {len(specs)} runs already finished; {len(todo)} to run ({type(executor).__name__})",
+        f"{len(specs) - len(todo)} of {len(specs)} runs already ended ({len(stopped)} of them stopped early); "
+        f"{len(todo)} to run ({type(executor).__name__})",
         flush=True,
     )
-    problems: list[str] = []
+    problems: list[str] = [f"{spec}: stopped early before (seed<k>.stopped), not run again" for spec in stopped]
     for i, (spec, (status, value)) in enumerate(executor.map(todo), 1):
         if status == "locked":
             problems.append(f"{spec}: being run by another process")
+        elif status == "stopped":
+            problems.append(f"{spec}: {value}")
         elif status == "error":
             problems.append(f"{spec}: {value.strip().splitlines()[-1]}")
             print(value, file=sys.stderr, flush=True)

@@ -151,3 +151,41 @@ standard:
   budgets:
     {crossq: 20000, diffrep_crossq: 20000, diffrep_crossq_pretrain5k: 20000, diffrep_crossq_pretrain5k_rff32_int3: 20000,
      td3: 20000, diffrep_td3: 20000, crossq_zoo: {HalfCheetah-v5: 20000}}
+
+# The paper's budget (#40): 200K env steps, evaluation every 5K with 10 deterministic episodes, the paper's statistic
+# over the last 10K (Table 1; µLV-Rep's velocity-masked tasks). POMDP in the authors' setting: DiffRepSAC with the
+# critic's TD gradient into ψ (their POMDP code: back_critic_grad / back_q2feat) against SAC on the same 3-frame
+# history, and RecurrentPPO (its 200K runs of the pomdp profile, the same settings and digest). MDP: the shipped
+# HalfCheetah-v5 entry against SAC. Then the shipped masked default on masked HalfCheetah and CrossQ to 100K.
+paper_budget:
+  envs: {HalfCheetah-MaskedVel-v5: 200000, Walker2d-MaskedVel-v5: 200000, HalfCheetah-v5: 200000}
+  seeds: 3
+  eval_freq: 5000
+  eval_episodes: 10
+  window: 10000
+  labels:
+    diffrep_sac_critic_psi:
+      algo: diffrep_sac
+      overrides: {critic_trains_psi: true}
+      description: "DiffRepSAC, the shipped masked entry with the critic's TD gradient into ψ (critic_trains_psi=True:
+        the authors' POMDP setting), 3-frame history"
+    sac: {algo: sac, description: "SB3 SAC, rl_zoo3's entry (-v4), with the task's 3-frame history where masked"}
+    ppo_lstm:
+      algo: ppo_lstm
+      entry: ppo_lstm
+      algorithm: sb3_contrib.ppo_recurrent.ppo_recurrent.RecurrentPPO
+      task: {frame_stack: null}
+      description: "sb3-contrib RecurrentPPO (MlpLstmPolicy), as the pomdp profile's label (its runs on record)"
+    diffrep_sac:
+      algo: diffrep_sac
+      description: "DiffRepSAC, the shipped entry (HalfCheetah-v5: critic_trains_psi=True; masked: False, 3-frame
+        history)"
+    crossq:
+      algo: crossq
+      drop_policy_kwargs: [net_arch]
+      description: "sb3-contrib CrossQ, rl_zoo3's entry without its net_arch: CrossQ's default critic (1024 wide)"
+  budgets:
+    diffrep_sac_critic_psi: {HalfCheetah-MaskedVel-v5: 200000, Walker2d-MaskedVel-v5: 200000}
+    ppo_lstm: {HalfCheetah-MaskedVel-v5: 200000, Walker2d-MaskedVel-v5: 200000}
+    diffrep_sac: {HalfCheetah-v5: 200000, HalfCheetah-MaskedVel-v5: 200000}
+    crossq: {HalfCheetah-v5: 100000}

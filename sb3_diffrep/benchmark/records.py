@@ -1,8 +1,9 @@
 """
 A run's records on disk, and their readers: ``seed<k>.csv`` (one row per evaluation, written by
 :class:`EvalRecorder`), ``seed<k>.json`` (:class:`RunRecord`: the run's identity, the commit and versions of every
-session, finished or not) and ``seed<k>.done`` (the run finished); :func:`load_results` reads every finished run of a
-results folder into one table.
+session, finished or not), ``seed<k>.done`` (the run finished: it reached its budget) or ``seed<k>.stopped`` (a
+callback stopped it short of its budget); :func:`load_results` reads every finished run of a results folder into one
+table, :func:`stopped_runs` lists those stopped early.
 """
 
 from __future__ import annotations
@@ -221,11 +222,29 @@ class RunRecord:
         self.data["finished"] = True
         write_record(self.path, self.data)
 
+    def stop_early(self, step: int) -> None:
+        """Record that the run ended at env step ``step``, short of its budget (a callback stopped it): not finished."""
+        self.data["finished"] = False
+        self.data["stopped_early_at"] = step
+        write_record(self.path, self.data)
+
 
 def seed_order(path: Path) -> tuple[int, str]:
     """:return: Sort key of a run's file (``seed<k>.csv``, ...): seeds in numeric order"""
     digits = path.name.split(".")[0].removeprefix("seed")
     return (int(digits), path.name) if digits.isdigit() else (-1, path.name)
+
+
+def stopped_runs(out: Path, env_id: str) -> list[dict[str, Any]]:
+    """
+    :param out: Results folder
+    :param env_id: Gymnasium id
+    :return: The ``seed<k>.json`` of every run of the env that a callback stopped short of its budget
+        (``seed<k>.stopped``), in folder and seed order, each with its ``folder`` (``<label>@<digest8>``)
+    """
+    env_folder = out / "runs" / env_id
+    marks = sorted(env_folder.glob("*/seed*.stopped"), key=lambda path: (path.parent.name, seed_order(path)))
+    return [{**read_record(mark.with_suffix(".json")), "folder": mark.parent.name} for mark in marks]
 
 
 def load_results(out: Path, env_ids: list[str] | None = None) -> pd.DataFrame:

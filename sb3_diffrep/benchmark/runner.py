@@ -19,15 +19,19 @@ class RunFinishedError(RunLockedError):
     """The run finished in another process after this command had listed it as to run."""
 
 
-def run_one(spec: RunSpec) -> None:
+def run_one(spec: RunSpec) -> int:
     """
-    Train one run and write its CSV and ``seed<k>.json``; ``seed<k>.done`` marks it finished. A run with a checkpoint
+    Train one run and write its CSV and ``seed<k>.json``; ``seed<k>.done`` marks it finished, at its budget. A run that
+    a callback stopped before its budget (e.g. ``StopTrainingOnMaxEpisodes`` in the entry's ``callback``) is not
+    finished: ``seed<k>.stopped`` marks it, its JSON says at which step (``stopped_early_at``), and the summary lists it
+    apart instead of cutting the other seeds' curves to its length; it is not run again. A run with a checkpoint
     in its checkpoint folder continues from it (:mod:`~sb3_diffrep.benchmark.resume`) and writes the evaluations of an
     uninterrupted run; with ``spec.checkpoint_freq > 0`` it checkpoints every ``checkpoint_freq`` env steps. The
     checkpoint folder is deleted when the run finishes. The run holds a lock (``<checkpoint folder>.lock``, with
     ``filelock``; the OS releases it when the process dies) for as long as it runs.
 
     :param spec: The run
+    :return: The env step it reached (``spec.steps`` or more if finished, fewer if stopped early)
     :raises RunLockedError: If another process is running it
     :raises RunFinishedError: If it finished in another process before this one could take the lock (its results are
         left as they are)
@@ -41,14 +45,14 @@ def run_one(spec: RunSpec) -> None:
     except Timeout as error:
         raise RunLockedError(f"{spec}: being run by another process ({lock_path})") from error
     try:
-        if spec.done:
+        if spec.done or spec.stopped:
             raise RunFinishedError(f"{spec}: finished by another process")
-        _train(spec)
+        return _train(spec)
     finally:
         lock.release()
 
 
-def _train(spec: RunSpec) -> None:
+def _train(spec: RunSpec) -> int:
     prepared = prepare_run(spec.label, spec.env_id, spec.seed, spec.steps)
     if prepared.settings() != spec.settings:
         prepared.close()
@@ -74,6 +78,12 @@ def _train(spec: RunSpec) -> None:
         model.learn(spec.steps - model.num_timesteps, callback=callbacks, reset_num_timesteps=saved is None)
     finally:
         recorder.close()
-    spec.csv_path.with_suffix(".done").touch()
-    record.finish()
+    reached = model.num_timesteps
+    if reached >= spec.steps:
+        spec.csv_path.with_suffix(".done").touch()
+        record.finish()
+    else:  # a callback returned False: the run ends here, short of its budget
+        record.stop_early(reached)
+        spec.csv_path.with_suffix(".stopped").touch()
     shutil.rmtree(spec.checkpoint_dir, ignore_errors=True)
+    return reached

@@ -5,8 +5,11 @@ and its identity, the digest of the settings that determine its result.
 A run lives in ``<out>/runs/<env>/<label>@<digest8>/seed<k>.{csv,json,done}`` (its checkpoints in
 ``<checkpoint root>/<env>/<label>@<digest8>/seed<k>/``). The digest (:func:`run_digest`) covers the algorithm class,
 the env, the env steps, the evaluation protocol and the effective settings as the run's ``seed<k>.json`` records them
-(constructor arguments, policy, ``env_kwargs``, frame stack, normalization), so a label whose meaning changes files
-its new runs apart from the old ones, and the digest of a run on record can be computed from its JSON alone.
+(constructor arguments, policy, ``env_kwargs``, frame stack, normalization, and where the entry sets them its
+``env_wrapper``, ``vec_env_wrapper`` and ``callback``), each written in one canonical form (:func:`canonical_repr`:
+mappings in key order at every depth), so a label whose meaning changes files its new runs apart from the old ones,
+settings that differ only in the order of their keys share a folder, and the digest of a run on record can be computed
+from its JSON alone.
 """
 
 from __future__ import annotations
@@ -41,9 +44,31 @@ def run_digest(record: Mapping[str, Any]) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:8]
 
 
+def canonical_repr(value: Any) -> str:
+    """
+    :param value: A setting
+    :return: ``repr(value)`` with the items of every mapping (and set) in sorted order, at any depth: two settings that
+        differ only in the order of their keys are written alike (``{'b': 1, 'a': 2}`` → ``{'a': 2, 'b': 1}``)
+    """
+    if isinstance(value, Mapping):
+        items = sorted(value.items(), key=lambda item: (type(item[0]).__name__, repr(item[0])))
+        return "{" + ", ".join(f"{canonical_repr(key)}: {canonical_repr(item)}" for key, item in items) + "}"
+    if type(value) in (list, tuple):  # not a named tuple: its repr names its fields
+        inner = ", ".join(canonical_repr(item) for item in value)
+        if isinstance(value, list):
+            return f"[{inner}]"
+        return f"({inner},)" if len(value) == 1 else f"({inner})"
+    if isinstance(value, (set, frozenset)) and value:
+        return "{" + ", ".join(sorted(canonical_repr(item) for item in value)) + "}"
+    return repr(value)
+
+
 def describe_settings(settings: dict[str, Any]) -> dict[str, str]:
-    """:return: The settings as strings (``repr`` of what is not a string), sorted by name, as the JSON records them"""
-    return {key: value if isinstance(value, str) else repr(value) for key, value in sorted(settings.items())}
+    """
+    :return: The settings as strings (:func:`canonical_repr` of what is not a string), sorted by name, as the JSON
+        records them
+    """
+    return {key: value if isinstance(value, str) else canonical_repr(value) for key, value in sorted(settings.items())}
 
 
 @dataclasses.dataclass
@@ -74,6 +99,7 @@ class PreparedRun:
                 "env_kwargs": self.entry.env_kwargs,
                 "frame_stack": self.entry.frame_stack,
                 "normalize": self.entry.normalize_kwargs if self.entry.normalize else False,
+                **self.entry.wrapper_settings,
             }
         )
 
@@ -182,8 +208,13 @@ class RunSpec:
 
     @property
     def done(self) -> bool:
-        """Whether the run finished (``<csv>.done``)."""
+        """Whether the run finished (``<csv>.done``): it reached its budget."""
         return self.csv_path.with_suffix(".done").exists()
+
+    @property
+    def stopped(self) -> bool:
+        """Whether a callback stopped the run short of its budget (``<csv>.stopped``): it ended, unfinished."""
+        return self.csv_path.with_suffix(".stopped").exists()
 
     def __str__(self) -> str:
         return f"{self.env_id} {self.folder_name} seed {self.seed} ({self.steps} steps)"

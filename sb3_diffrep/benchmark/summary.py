@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_diffrep.benchmark.records import CSV_FIELDS, load_results, read_record
+from sb3_diffrep.benchmark.records import CSV_FIELDS, load_results, read_record, stopped_runs
 from sb3_diffrep.benchmark.stats import (
     area_under_curve,
     interquartile_mean,
@@ -238,6 +238,12 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
     lines += [
         _row(label, runs, window, sac_final, speeds, _warmup(infos_by_label[label])) for label, runs in runs_by_label.items()
     ]
+    stopped = stopped_runs(out, env_id)
+    if stopped:
+        lines += ["", "Stopped early by a callback (not finished: left out of every table and curve):", ""]
+        lines += [
+            f"- `{run['folder']}` seed {run['seed']}: env step {run['stopped_early_at']} of {run['steps']}" for run in stopped
+        ]
     lines += _budget_table(runs_by_label)
     lines += _wallclock_table(runs_by_label)
     lines += _success_table(runs_by_label)
