@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 
-sys.path.insert(0, os.path.abspath(".."))
-
-import sb3_diffrep
+sys.path.insert(0, os.path.abspath(".."))  # autodoc imports this checkout's sb3_diffrep
 
 project = "sb3-diffrep"
 author = "sb3-diffrep contributors"
 copyright = "2026, sb3-diffrep contributors"
-release = version = sb3_diffrep.__version__
+# The package's one version (the wheel's too, by [tool.setuptools.dynamic] in pyproject.toml); sphinx-rtd-theme 3 shows
+# no version in the sidebar, so the site shows it in every page's title (html_title) and on the front page (|release|).
+release = version = (Path(__file__).resolve().parents[1] / "sb3_diffrep" / "version.txt").read_text().strip()
 
 extensions = [
     "sphinx.ext.autodoc",
@@ -28,7 +29,7 @@ root_doc = "index"
 exclude_patterns = ["_build", "results/**", "**/summary.md"]
 
 html_theme = "sphinx_rtd_theme"
-html_title = "sb3-diffrep"
+html_title = f"sb3-diffrep {release}"
 html_static_path: list[str] = []
 
 autodoc_member_order = "bysource"

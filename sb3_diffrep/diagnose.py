@@ -56,7 +56,7 @@ def model_class(path: Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
     if not isinstance(policy_class, type):
         raise ValueError(f"--model {path}: could not read the saved policy class; pass --algo to choose the loader")
     for cls in DIFFREP_ALGORITHMS.values():
-        if issubclass(policy_class, cls.policy_aliases["MlpPolicy"]):
+        if cls.can_use_policy(policy_class):  # the rule load applies (DiffRepAlgorithm._check_policy)
             return cls
     raise ValueError(
         f"--model {path} is not a saved DiffRepSAC, DiffRepCrossQ or DiffRepTD3 (its policy class is "

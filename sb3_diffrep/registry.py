@@ -1,6 +1,6 @@
 """
 The one table of algorithms by name: the Diff-SR algorithms of this package (the zoo's and ``diagnose``'s ``--algo``,
-each with its shipped ``zoo_hyperparams/<name>.yml``) and the SB3 / sb3-contrib off-policy baselines the benchmark
+each with its shipped ``sb3_diffrep/zoo_hyperparams/<name>.yml``) and the SB3 / sb3-contrib off-policy baselines the benchmark
 trains under rl_zoo3's names (with rl_zoo3's YAML entries).
 """
 

@@ -4,7 +4,7 @@ rl-baselines3-zoo entry point that knows ``diffrep_sac``, ``diffrep_crossq`` and
 rl_zoo3 2.9 has no plugin mechanism: ``--algo`` choices are read from ``rl_zoo3.ALGOS`` when the parser is built,
 and the default hyperparameter file is looked up inside the rl_zoo3 package. This module registers DiffRepSAC,
 DiffRepCrossQ and DiffRepTD3 in the zoo's tables (the mechanism the zoo documents for SBX), points ``train`` at our shipped
-``zoo_hyperparams/<algo>.yml`` when no ``-conf/--conf-file`` is given, then hands over to the zoo
+``sb3_diffrep/zoo_hyperparams/<algo>.yml`` when no ``-conf/--conf-file`` is given, then hands over to the zoo
 unchanged. Every zoo flag passes through, and the stock algorithms (sac, tqc, crossq, ...) work the same way.
 Hyperparameter optimisation (``-optimize``) has samplers for ``diffrep_sac`` and ``diffrep_td3`` (rl_zoo3's SAC and TD3
 search spaces plus the Diff-SR settings); none for ``diffrep_crossq`` (rl_zoo3 has none for CrossQ).
@@ -55,17 +55,15 @@ CONFIG_NAME = f"{ALGO_NAME}.yml"
 def shipped_config_path(algo: str = ALGO_NAME) -> Path:
     """
     :param algo: One of :data:`ALGORITHMS`
-    :return: Path of the shipped ``<algo>.yml``: inside the installed package (wheel), or the top-level
-        ``zoo_hyperparams/`` folder of a source checkout (editable install)
+    :return: Path of the shipped ``<algo>.yml``, ``sb3_diffrep/zoo_hyperparams/<algo>.yml`` (package data: the same
+        path in a source checkout and in an installed wheel)
     """
     if algo not in ALGORITHMS:
         raise ValueError(f"No shipped zoo hyperparameters for algo {algo!r}: expected one of {list(ALGORITHMS)}")
-    name = f"{algo}.yml"
-    here = Path(__file__).resolve().parent
-    for candidate in (here / "zoo_hyperparams" / name, here.parent / "zoo_hyperparams" / name):
-        if candidate.is_file():
-            return candidate
-    raise FileNotFoundError(f"{name} not found next to the sb3_diffrep package nor in the source checkout ({here.parent})")
+    path = Path(__file__).resolve().parent / "zoo_hyperparams" / f"{algo}.yml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: the shipped hyperparameters of {algo} are missing from the installed package")
+    return path
 
 
 #: Names of the Diff-SR parameters the sampler adds to SAC's (as stored in the optuna trial).

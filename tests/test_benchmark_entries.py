@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
 import sb3_diffrep.benchmark.records as recorder_module
 from sb3_diffrep.benchmark import zoo_entry
-from sb3_diffrep.benchmark.config import ZooEntry
+from sb3_diffrep.benchmark.config import EpisodeEndCheck, ZooEntry
 from sb3_diffrep.benchmark.profiles import Label
 from sb3_diffrep.benchmark.runner import run_one
 from sb3_diffrep.benchmark.spec import prepare_run
@@ -64,7 +64,9 @@ def test_zoo_preprocessing_of_an_entry():
     for venv, training in ((env, True), (eval_env, False)):
         assert isinstance(venv, VecFrameStack) and isinstance(venv.venv, VecNormalize)
         assert venv.venv.training is training and venv.venv.gamma == 0.98 and not venv.venv.norm_reward
-        assert isinstance(venv.envs[0], gym.wrappers.TimeLimit) and venv.envs[0]._max_episode_steps == 50
+        # The entry's wrapper, under the check that refuses an episode end the Monitor below it did not see
+        assert isinstance(venv.envs[0], EpisodeEndCheck) and isinstance(venv.envs[0].env, gym.wrappers.TimeLimit)
+        assert venv.envs[0].env._max_episode_steps == 50
     assert preprocessed.policy == "MlpPolicy"
 
 

@@ -1,6 +1,7 @@
 """DiffRepTD3: TD3's actor, target policy smoothing and delayed updates on Diff-SR features."""
 
 import inspect
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -160,14 +161,14 @@ def test_an_algorithm_declares_the_settings_it_refuses():
 
 
 def test_td3_arguments_reach_td3_and_diffrep_settings_the_core(monkeypatch):
-    # DiffRepTD3 has no constructor: TD3's arguments (positional too) go to TD3, the Diff-SR ones to the core.
-    kwargs = dict(policy_delay=3, representation_updates=2, ucb_momentum=0.2, policy_kwargs=dict(psi_dim=32, n_critics=3))
-    model = DiffRepTD3("MlpPolicy", "Pendulum-v1", 5e-4, 3000, 50, **kwargs)
+    # TD3's arguments (positional too) go to TD3, the Diff-SR ones to the core.
+    kwargs = dict(policy_delay=3, representation_updates=2, ucb_coef=0.1, ucb_momentum=0.2)
+    model = DiffRepTD3("MlpPolicy", "Pendulum-v1", 5e-4, 3000, 50, **kwargs, policy_kwargs=dict(psi_dim=32, n_critics=3))
     assert (model.learning_rate, model.buffer_size, model.learning_starts, model.policy_delay) == (5e-4, 3000, 50, 3)
     assert (model.representation_updates, model.ucb_momentum, model.critic_loss_coef) == (2, 0.2, 1.0)
     assert (model.policy.psi_dim, model.policy.n_critics, len(model.critic.q_networks)) == (32, 3, 3)
     made = []
-    monkeypatch.setattr("sb3_diffrep.common.target_critic.maybe_make_env", lambda env, verbose: made.append(env))
+    monkeypatch.setattr("sb3_diffrep.common.algorithm.maybe_make_env", lambda env, verbose: made.append(env))
     with pytest.raises(TypeError, match=r"DiffRepTD3\.__init__\(\) got an unexpected keyword argument 'polcy_delay'"):
         DiffRepTD3("MlpPolicy", "Pendulum-v1", polcy_delay=3)
     assert made == []  # refused before any env is made
@@ -229,35 +230,39 @@ def test_non_finite_reward_is_not_stored():
         model.learn(5)
 
 
-def test_diffrep_sac_spells_out_the_core_defaults():
-    # DiffRepSAC's signature repeats the defaults of the core's constructor (for its docs): they must not drift apart.
+def test_diffrep_sac_and_td3_spell_out_the_core_defaults():
+    # Both signatures repeat the defaults of the core's arguments (for their docs): they must not drift apart.
     from sb3_diffrep import DiffRepSAC
-    from sb3_diffrep.common.target_critic import TargetCriticAlgorithm
+    from sb3_diffrep.common.target_critic import TARGET_CRITIC_DEFAULTS
 
-    core = inspect.signature(TargetCriticAlgorithm.__init__).parameters
-    sac = inspect.signature(DiffRepSAC.__init__).parameters
-    shared = [name for name, param in core.items() if param.kind is param.KEYWORD_ONLY]
-    assert len(shared) == 9 and all(sac[name].default == core[name].default for name in shared)
+    sac, td3 = inspect.signature(DiffRepSAC).parameters, inspect.signature(DiffRepTD3).parameters
+    core = {"variant": None, **TARGET_CRITIC_DEFAULTS, "check_finite": True}
+    assert all(sac[name].default == td3[name].default == default for name, default in core.items())
 
 
-def test_the_signature_is_that_of_the_arguments_it_takes():
-    # No constructor of its own, yet help() and the API docs show TD3's arguments with TD3's defaults, then the core's.
+def test_the_constructor_is_spelled_out_in_td3s_form():
+    # Issue #39: DiffRepTD3 has its own constructor (no signature synthesised from TD3's), in SB3's form: TD3's
+    # arguments with TD3's defaults and positions, then the Diff-SR ones by keyword; one :param: line per argument.
     from stable_baselines3 import TD3
 
-    signature = inspect.signature(DiffRepTD3)
-    td3 = inspect.signature(TD3).parameters
-    names = list(signature.parameters)
-    assert names[: len(td3)] == list(td3) and names[-1] == "diffrep_kwargs"
-    assert all(signature.parameters[name].default == param.default for name, param in td3.items())
-    assert {"variant", "encoder_tau", "check_finite"} <= {
-        name for name, param in signature.parameters.items() if param.kind is param.KEYWORD_ONLY
-    }
-    signature.bind("MlpPolicy", "Pendulum-v1", 1e-3, variant="spectral2025", representation_updates=2)
-    with pytest.raises(TypeError, match="too many positional"):  # the Diff-SR arguments are keyword-only
-        signature.bind(*range(len(td3) + 1))
+    from sb3_diffrep.common.settings import DiffRepKwargs
 
-    class OwnConstructor(DiffRepTD3):
-        def __init__(self, policy, env, extra: int = 1, **kwargs):
-            super().__init__(policy, env, **kwargs)
-
-    assert list(inspect.signature(OwnConstructor).parameters) == ["policy", "env", "extra", "kwargs"]
+    td3 = list(inspect.signature(TD3).parameters.values())
+    # TD3's arguments by position, policy_kwargs, verbose and _init_setup_model included (the synthesised signature
+    # showed them so, but the constructor took them by keyword only: "got multiple values for argument").
+    values = {p.name: p.default for p in td3[2:]} | dict(
+        policy_kwargs=dict(psi_dim=8), policy_delay=3, _init_setup_model=False
+    )
+    model = DiffRepTD3("MlpPolicy", "Pendulum-v1", *values.values())
+    assert model.policy_delay == 3 and model.policy_kwargs["psi_dim"] == 8 and not hasattr(model, "critic")
+    with pytest.raises(TypeError, match="positional"):  # the Diff-SR arguments are keyword-only
+        DiffRepTD3("MlpPolicy", "Pendulum-v1", *values.values(), None)
+    parameters = list(inspect.signature(DiffRepTD3).parameters.values())
+    assert [(p.name, p.kind, p.default) for p in parameters[: len(td3)]] == [(p.name, p.kind, p.default) for p in td3]
+    core = ["variant", "encoder_tau", "ucb_regularization", "ucb_momentum", "ucb_update_interval", "check_finite"]
+    assert [p.name for p in parameters[len(td3) :]] == [*core, "diffrep_kwargs"]
+    assert all(p.kind is p.KEYWORD_ONLY for p in parameters[len(td3) : -1])
+    assert parameters[-1].kind is inspect.Parameter.VAR_KEYWORD
+    settings = [name for name in DiffRepKwargs.__annotations__ if name not in ("feature_updates", "temperature_loss")]
+    assert re.findall(r":param (\w+):", DiffRepTD3.__doc__) == [p.name for p in parameters] + settings
+    assert "__init__" in vars(DiffRepTD3) and "__signature__" not in vars(DiffRepTD3)  # what its file shows

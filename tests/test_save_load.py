@@ -1,14 +1,19 @@
 """Save/load of the model, the policy alone and the replay buffer."""
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_diffrep import DiffRepSAC
+from sb3_diffrep import DiffRepCrossQ, DiffRepSAC, DiffRepTD3
 from sb3_diffrep.diffrep_sac import DiffRepSACPolicy
 from tests.helpers import flatten, tiny_kwargs
+
+DATA = Path(__file__).parent / "data"
 
 OPTIONS = [
     dict(),
@@ -123,3 +128,67 @@ def test_policy_save_load(tmp_path, options):
     rebuilt = DiffRepSACPolicy(**data)
     assert rebuilt.state_dict().keys() == model.policy.state_dict().keys()
     assert rebuilt.psi_target_mode == model.policy.psi_target_mode and rebuilt.reward_head == model.policy.reward_head
+
+
+# --- issue #39: a file saved by another algorithm is refused up front -------------------------------------------------
+
+
+class _UserPolicy(DiffRepSACPolicy):
+    """A user's subclass of DiffRepSAC's policy (module level: saved by reference)."""
+
+
+class _UserSAC(DiffRepSAC):
+    """A user's subclass of DiffRepSAC, with its policies."""
+
+
+def _saved(algorithm, tmp_path, policy="MlpPolicy") -> Path:
+    """:return: The file of a tiny untrained model of ``algorithm`` on Pendulum-v1"""
+    kwargs = tiny_kwargs() if hasattr(algorithm, "representation_learner") else dict(policy_kwargs=dict(net_arch=[8]))
+    path = tmp_path / f"{algorithm.__name__}_{getattr(policy, '__name__', policy)}.zip"
+    algorithm(policy, "Pendulum-v1", learning_starts=10, **kwargs).save(path)
+    return path
+
+
+@pytest.mark.parametrize(
+    "saved_by, loader, policy",
+    [
+        (DiffRepSAC, DiffRepTD3, "DiffRepSACPolicy"),
+        (DiffRepTD3, DiffRepSAC, "DiffRepTD3Policy"),
+        (DiffRepSAC, DiffRepCrossQ, "DiffRepSACPolicy"),
+        (DiffRepCrossQ, DiffRepTD3, "DiffRepCrossQPolicy"),
+        (SAC, DiffRepSAC, "SACPolicy"),
+        (TD3, DiffRepTD3, "TD3Policy"),
+    ],
+)
+def test_a_model_saved_by_another_algorithm_is_refused_naming_both(saved_by, loader, policy, tmp_path):
+    # DiffRepTD3.load(a DiffRepSAC file) failed deep inside (AttributeError: no actor_target); the saved policy class
+    # tells the algorithm it belongs to
+    path = _saved(saved_by, tmp_path)
+    name = saved_by.__name__
+    message = rf"^{loader.__name__} cannot use the policy class .*\.{policy}, the policy of {name} \(.*{name}\.load\)"
+    for env in (None, "Pendulum-v1"):
+        with pytest.raises(ValueError, match=message):
+            loader.load(path, env=env)
+
+
+def test_a_file_of_0_2_is_refused_by_another_algorithm():
+    # the issue's case, on the model saved by 0.2.0 (tests/data); it still loads with its own class (test_soundness)
+    with pytest.raises(ValueError, match=r"^DiffRepTD3 cannot use .*DiffRepSACPolicy, the policy of DiffRepSAC"):
+        DiffRepTD3.load(DATA / "diffrep_sac_0.2.0_pendulum.zip")
+    with pytest.raises(ValueError, match=r"^DiffRepSAC cannot use .*DiffRepCrossQPolicy, the policy of DiffRepCrossQ"):
+        DiffRepSAC.load(DATA / "diffrep_crossq_0.2.0_pendulum.zip")
+    for algorithm, name in [(DiffRepSAC, "diffrep_sac_0.2.0_pendulum"), (DiffRepCrossQ, "diffrep_crossq_0.2.0_pendulum")]:
+        assert type(algorithm.load(DATA / f"{name}.zip").policy).__name__ == f"{algorithm.__name__}Policy"
+
+
+def test_subclasses_of_the_algorithm_and_of_its_policy_still_load(tmp_path):
+    observation = np.zeros((1, 3), np.float32)
+    for saved_by, loader, policy in [
+        (DiffRepSAC, _UserSAC, "MlpPolicy"),  # a subclass of the algorithm loads its parent's file
+        (_UserSAC, DiffRepSAC, "MlpPolicy"),  # and the other way round (the same policy)
+        (DiffRepSAC, DiffRepSAC, _UserPolicy),  # a user's policy subclass
+    ]:
+        path = _saved(saved_by, tmp_path, policy)
+        loaded = loader.load(path, env="Pendulum-v1")
+        assert type(loaded) is loader and type(loaded.policy) is (policy if isinstance(policy, type) else DiffRepSACPolicy)
+        loaded.predict(observation, deterministic=True)

@@ -8,7 +8,10 @@ from gymnasium import spaces
 
 from stable_baselines3.common.torch_layers import FlattenExtractor
 
-from sb3_diffrep import DiffRepSAC
+from stable_baselines3.common.envs import FakeImageEnv
+
+import sb3_diffrep
+from sb3_diffrep import DiffRepCrossQ, DiffRepSAC, DiffRepTD3
 from sb3_diffrep.common.diffusion_targets import make_diffusion_target
 from sb3_diffrep.common.validation import check_supported
 from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQPolicy
@@ -157,9 +160,8 @@ def test_unknown_policy_alias():
 
 
 def test_valid_edge_values_accepted():
-    model = DiffRepSAC(
-        "MlpPolicy", "Pendulum-v1", **tiny_kwargs(representation_updates=0, exploration_epsilon=0.0, psi_tau=1.0)
-    )
+    kwargs = tiny_kwargs(representation_updates=0, exploration_epsilon=0.0, psi_target_mode="ema_next", psi_tau=1.0)
+    model = DiffRepSAC("MlpPolicy", "Pendulum-v1", **kwargs)
     assert model.representation_updates == 0 and model.psi_tau == 1.0
     model = DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(representation_updates=np.int64(2)))
     assert model.representation_updates == 2 and isinstance(model.representation_updates, int)
@@ -197,3 +199,86 @@ def test_check_supported_refuses_listed_arguments_unless_given_the_accepted_valu
 def test_policies_built_directly_refuse_discrete_actions_naming_their_algorithm(policy, algorithm):
     with pytest.raises(ValueError, match=rf"^{algorithm} supports Box \(continuous\) action spaces only, got Discrete\(3\)"):
         policy(spaces.Box(-1, 1, (2,)), spaces.Discrete(3), lambda _: 1e-3)
+
+
+# --- issue #39: one rule for a setting that cannot act --------------------------------------------------------------
+
+_IMAGES = dict(screen_height=36, screen_width=36, n_channels=1, discrete=False)
+
+
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepTD3, DiffRepCrossQ])
+@pytest.mark.parametrize(
+    "setting, why",
+    [
+        (dict(psi_tau=0.01), r"psi_target_mode='online'|no Polyak copy"),
+        (dict(encoder_tau=0.05), r"image"),
+        (dict(ucb_regularization=2.0), r"ucb_coef=0|UCB bonus"),
+        (dict(ucb_momentum=0.1), r"ucb_coef=0|UCB bonus"),
+        (dict(ucb_update_interval=5), r"ucb_coef=0|UCB bonus"),
+    ],
+)
+def test_a_setting_that_cannot_act_is_refused_naming_it_and_why(algorithm, setting, why):
+    # DiffRepCrossQ refused these (no configuration of it uses them); DiffRepSAC and DiffRepTD3 accepted them silently
+    # where the configuration leaves them nothing to act on (psi_tau without ψ̄, encoder_tau without an image input, the
+    # UCB constants without the bonus). The one rule: a ValueError naming the algorithm, the setting and why.
+    [(name, value)] = setting.items()
+    with pytest.raises(ValueError, match=rf"^{algorithm.__name__} does not support {name}={value!r}.*: .*({why})"):
+        algorithm("MlpPolicy", "Pendulum-v1", **tiny_kwargs(**setting))
+
+
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepTD3])
+@pytest.mark.parametrize(
+    "policy, env, setting",
+    [
+        ("MlpPolicy", "Pendulum-v1", dict(psi_target_mode="ema_next", psi_tau=0.01)),  # they act
+        ("MlpPolicy", "Pendulum-v1", dict(ucb_coef=0.1, ucb_regularization=2.0, ucb_momentum=0.1, ucb_update_interval=5)),
+        ("CnnPolicy", FakeImageEnv(**_IMAGES), dict(encoder_tau=0.05, buffer_size=100)),
+        ("MlpPolicy", "Pendulum-v1", dict(psi_tau=None, encoder_tau=0.01, ucb_regularization=1.0)),  # not set: defaults
+        ("MlpPolicy", "Pendulum-v1", dict(variant="spectral2025", psi_target_mode="online")),  # the variant's psi_tau
+    ],
+)
+def test_settings_that_act_or_that_the_user_did_not_set_are_accepted(algorithm, policy, env, setting, tmp_path):
+    model = algorithm(policy, env, **tiny_kwargs(**setting))
+    model.save(tmp_path / "model.zip")
+    # psi_tau stored (= tau) in an online model, the default encoder_tau without images: a loaded model is not refused
+    assert algorithm.load(tmp_path / "model.zip").psi_tau == model.psi_tau
+
+
+# --- issue #39: one place reads the Diff-SR arguments and makes the env ----------------------------------------------
+
+
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepTD3, DiffRepCrossQ])
+def test_one_place_reads_the_settings_and_makes_the_env(algorithm, monkeypatch):
+    made = []
+    make_env = sb3_diffrep.common.algorithm.maybe_make_env
+    monkeypatch.setattr(
+        "sb3_diffrep.common.algorithm.maybe_make_env", lambda env, verbose: made.append(env) or make_env(env, verbose)
+    )
+    with pytest.raises(
+        TypeError, match=rf"^{algorithm.__name__}\.__init__\(\) got an unexpected keyword argument 'reward_cof'"
+    ):
+        algorithm("MlpPolicy", "Pendulum-v1", reward_cof=0.1)
+    assert made == []  # refused before any env is made
+    # a Diff-SR setting given as None is not set, for every algorithm (DiffRepCrossQ refused psi_tau=None)
+    model = algorithm("MlpPolicy", "Pendulum-v1", psi_tau=None, reward_coef=None, _init_setup_model=False)
+    assert made == ["Pendulum-v1"] and model.reward_coef == 0.1
+
+    # A subclass's refusals read the settings given through policy_kwargs too (DiffRepCrossQ had its own check for
+    # psi_target_mode there); its errors name it, that of a Discrete action space included (DiffRepCrossQ's named
+    # DiffRepCrossQ).
+    class Strict(algorithm):
+        unsupported_settings = {**algorithm.unsupported_settings, "critic_trains_psi": (False, "ψ by score matching only")}
+
+    with pytest.raises(ValueError, match=r"^Strict does not support critic_trains_psi=True \(only critic_trains_psi=False"):
+        Strict("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(critic_trains_psi=True))
+    with pytest.raises(ValueError, match=r"^Strict supports Box \(continuous\) action spaces only, got Discrete\(2\)"):
+        Strict("MlpPolicy", "CartPole-v1")
+
+
+def test_the_policy_mixin_checks_the_spaces_naming_the_policys_algorithm():
+    # One check of the action space for every policy, in RepresentationPolicyMixin, naming algorithm_name.
+    class OtherAlgorithmPolicy(DiffRepSACPolicy):
+        algorithm_name = "OtherAlgorithm"
+
+    with pytest.raises(ValueError, match=r"^OtherAlgorithm supports Box \(continuous\) action spaces only"):
+        OtherAlgorithmPolicy(spaces.Box(-1, 1, (2,)), spaces.Discrete(3), lambda _: 1e-3)

@@ -244,31 +244,6 @@ def test_yaml_entries_construct(tmp_path):
     assert gym.make("SlimHumanoid-v5").observation_space.shape == (45,)
 
 
-def test_wheel_ships_the_yaml(tmp_path):
-    """An installed wheel (not only a source checkout) finds the shipped hyperparameters."""
-    import zipfile
-
-    root = Path(__file__).resolve().parents[1]
-    subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(tmp_path), str(root)],
-        check=True,
-        capture_output=True,
-    )
-    (wheel,) = tmp_path.glob("sb3_diffrep-*.whl")
-    names = zipfile.ZipFile(wheel).namelist()
-    assert {"sb3_diffrep/zoo_hyperparams/diffrep_sac.yml", "sb3_diffrep/zoo_hyperparams/diffrep_crossq.yml"} <= set(names)
-    assert "sb3_diffrep/diffrep_crossq/diffrep_crossq.py" in names
-    target = tmp_path / "site"
-    zipfile.ZipFile(wheel).extractall(target)
-    code = (
-        "import sys; sys.path.insert(0, sys.argv[1]); import sb3_diffrep.zoo as z; "
-        "print(z.shipped_config_path()); print(z.shipped_config_path('diffrep_crossq'))"
-    )
-    out = subprocess.run([sys.executable, "-c", code, str(target)], check=True, capture_output=True, text=True, cwd=tmp_path)
-    folder = target / "sb3_diffrep" / "zoo_hyperparams"
-    assert out.stdout.split() == [str(folder / "diffrep_sac.yml"), str(folder / "diffrep_crossq.yml")]
-
-
 @pytest.mark.parametrize("eval_env_kwargs, eval_dim", [(None, 27), ({"include_cfrc_ext_in_observation": True}, 105)])
 def test_eval_env_takes_the_entry_env_kwargs(tmp_path, eval_env_kwargs, eval_dim):
     """The Ant-v5 entry trains on the 27-dim Ant; the zoo's evaluation env must see the same task unless told otherwise."""

@@ -128,7 +128,7 @@ standard:
       description: "sb3-contrib CrossQ, rl_zoo3's entry without its net_arch: CrossQ's default critic (1024 wide)"
     crossq_zoo: {algo: crossq, description: "sb3-contrib CrossQ, rl_zoo3's entry (2048-wide critic)"}
     td3: {algo: td3, description: "SB3 TD3, rl_zoo3's entry (-v4)"}
-    diffrep_td3: {algo: diffrep_td3, description: "DiffRepTD3, the shipped entry (zoo_hyperparams/diffrep_td3.yml)"}
+    diffrep_td3: {algo: diffrep_td3, description: "DiffRepTD3, the shipped entry (sb3_diffrep/zoo_hyperparams/diffrep_td3.yml)"}
     diffrep_crossq:
       algo: diffrep_crossq
       drop_policy_kwargs: [net_arch]

@@ -14,7 +14,9 @@ RepresentationLearner`, and runs the gradient step of paper Algorithm 1 as a tem
 
 An algorithm fills the hooks of steps 2–5 and builds its policy; the shared pieces of those steps (the critic
 optimizer step that routes the critic loss into ψ with ``critic_trains_psi``, SAC's temperature and actor losses
-through the frozen critic) are methods here. Besides: the finite checks of what reaches the replay buffer and the
+through the frozen critic) are methods here. So are the two steps of every constructor before SB3's: reading the
+Diff-SR keyword arguments (:meth:`DiffRepAlgorithm._resolve_settings`) and checking the policy and the env
+(:meth:`DiffRepAlgorithm._checked_env`). Besides: the finite checks of what reaches the replay buffer and the
 optimizers, ε-greedy exploration, the frame-stack detection for the diffusion target, loading with an env id, and
 sampling the learned one-step model (``sample_next_observations``).
 """
@@ -26,14 +28,14 @@ import io
 import math
 import pathlib
 from collections import defaultdict
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -42,12 +44,19 @@ from stable_baselines3.common.vec_env import VecFrameStack, unwrap_vec_wrapper
 from torch.nn import functional as F
 
 from sb3_diffrep.common import model_sampling
-from sb3_diffrep.common.buffers import OneStepNStepReplayBuffer
+from sb3_diffrep.common.buffers import OneStepNStepReplayBuffer, sample_as
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin
 from sb3_diffrep.common.representation_learner import RepresentationLearner
-from sb3_diffrep.common.settings import RENAMED_SETTINGS, DiffRepSettings, upgrade_policy_kwargs, upgrade_setting_names
-from sb3_diffrep.common.validation import check_bool
+from sb3_diffrep.common.settings import (
+    POLICY_SETTINGS,
+    RENAMED_SETTINGS,
+    DiffRepKwargs,
+    DiffRepSettings,
+    upgrade_policy_kwargs,
+    upgrade_setting_names,
+)
+from sb3_diffrep.common.validation import check_action_space, check_bool, check_supported
 
 __all__ = ["DiffRepAlgorithm", "FiniteCheckingBuffer", "StepInputs", "frozen"]
 
@@ -83,6 +92,26 @@ class StepInputs:
     ent_coef: th.Tensor | None = None
     actions_pi: th.Tensor | None = None
     log_prob: th.Tensor | None = None
+
+
+def declaring_algorithms(policy_class: type) -> list[str]:
+    """
+    :param policy_class: A policy class (e.g. the one a saved model names)
+    :return: The names of the algorithms (the subclasses of SB3's ``BaseAlgorithm`` imported so far) that list it, or
+        else its nearest base class that one lists, among their own ``policy_aliases``: the algorithms it belongs to
+    """
+    algorithms, pending = [], [BaseAlgorithm]
+    while pending:
+        algorithm = pending.pop()
+        pending.extend(algorithm.__subclasses__())
+        algorithms.append(algorithm)
+    for base in policy_class.__mro__:
+        names = sorted(
+            {algorithm.__name__ for algorithm in algorithms if base in vars(algorithm).get("policy_aliases", {}).values()}
+        )
+        if names:
+            return names
+    return []
 
 
 class FiniteCheckingBuffer:
@@ -147,8 +176,18 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
     check_finite: bool
     #: Arguments the algorithm does not take (Diff-SR settings, or its SB3 base's that have no meaning for it), each
     #: with the only value it accepts (``None``: none) and why; the constructor refuses them
-    #: (:func:`~sb3_diffrep.common.validation.check_supported`)
+    #: (:func:`~sb3_diffrep.common.validation.check_supported`, in :meth:`_resolve_settings`). The one rule for an
+    #: argument that cannot act: it is refused with a ``ValueError`` naming it and why, whether no configuration of the
+    #: algorithm uses it (this table) or the configuration given leaves it nothing to act on (``TargetCriticAlgorithm``'s
+    #: ``_inactive_settings``: ``psi_tau`` without ψ̄, ``encoder_tau`` without an image input, the UCB constants without
+    #: the bonus). Only arguments set (a value other than the default) are refused: never a default, a variant's value,
+    #: or a loaded model's
     unsupported_settings: ClassVar[dict[str, tuple[Any, str]]] = {}
+    #: The algorithm's own defaults of Diff-SR settings, over a variant's (conventions of its base algorithm, e.g.
+    #: TD3's critic loss scale 1, or the values an algorithm fixes, e.g. CrossQ's)
+    setting_defaults: ClassVar[dict[str, Any]] = {}
+    #: The variants the algorithm takes (``None`` stands for the library defaults); empty: all of them
+    variants: ClassVar[tuple[str | None, ...]] = ()
     # Read by the shared pieces of the actor-critic update; the algorithm sets them (a setting or a constant).
     critic_loss_coef: float
     temperature_loss: str
@@ -184,6 +223,90 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         self.critic_trains_psi = settings.critic_trains_psi
         self.exploration_epsilon = settings.exploration_epsilon
         self.check_finite = check_bool("check_finite", check_finite)
+
+    # --- construction: before SB3's constructor --------------------------------------------------------------------
+
+    def _resolve_settings(
+        self, variant: str | None, diffrep_kwargs: Mapping[str, Any], policy_kwargs: dict[str, Any] | None, stacklevel: int
+    ) -> tuple[DiffRepSettings, dict[str, Any]]:
+        """
+        The one place where an algorithm's Diff-SR keyword arguments are read (``**diffrep_kwargs``: the keyword
+        arguments its signature does not name), before any env is made. Those the algorithm refuses
+        (:attr:`unsupported_settings`, given as arguments or as the ``policy_kwargs`` entries of the settings the policy
+        shares) raise a ``ValueError`` saying why; the others are resolved by :meth:`DiffRepSettings.resolve
+        <sb3_diffrep.common.settings.DiffRepSettings.resolve>` over :attr:`setting_defaults` (an unknown name raises a
+        ``TypeError`` naming the class; an old name warns, at the user's line).
+
+        :param variant: ``None`` (library defaults) or a variant, one of :attr:`variants` where it lists them
+        :param diffrep_kwargs: The keyword arguments the signature does not name; a Diff-SR setting given as ``None`` is
+            not set
+        :param policy_kwargs: ``policy_kwargs`` as passed
+        :param stacklevel: Frames from here to the user's call (3: the user called the algorithm's constructor, which
+            called this), for the warning of a deprecated name
+        :return: ``(settings, policy_kwargs)``, fully resolved
+        """
+        name = type(self).__name__
+        shared = {key: value for key, value in (policy_kwargs or {}).items() if key in POLICY_SETTINGS}
+        given = {
+            key: value
+            for key, value in diffrep_kwargs.items()
+            if value is not None or key not in DiffRepKwargs.__annotations__
+        }
+        check_supported(name, {**shared, **given}, self.unsupported_settings)
+        if self.variants and variant not in self.variants:
+            raise ValueError(f"{name} takes variant={' or '.join(map(repr, self.variants))}, got {variant!r}")
+        return DiffRepSettings.resolve(
+            variant, dict(diffrep_kwargs), policy_kwargs, name, defaults=self.setting_defaults, stacklevel=stacklevel + 1
+        )
+
+    def _checked_env(self, policy: Any, env: GymEnv | str | None, verbose: int) -> GymEnv | None:
+        """
+        Check the policy (:meth:`_check_policy`), and make the env as SB3 would (an env id) to check its spaces
+        (:meth:`_check_spaces`): errors that name the algorithm, before SB3's constructor asserts or the model is built.
+
+        :param policy: The policy, as passed (a name, or a class: the saved one when a model is loaded)
+        :param env: The env, as passed
+        :param verbose: Verbosity of making the env
+        :return: The env (made from its id), or ``None``
+        """
+        self._check_policy(policy)
+        if env is None:
+            return None
+        env = maybe_make_env(env, verbose)
+        self._check_spaces(env.observation_space, env.action_space)
+        return env
+
+    @classmethod
+    def can_use_policy(cls, policy_class: type) -> bool:
+        """:return: Whether ``policy_class`` is one of the algorithm's policies or a subclass of one"""
+        return any(issubclass(policy_class, alias) for alias in cls.policy_aliases.values())
+
+    def _check_policy(self, policy: Any) -> None:
+        """
+        Refuse a policy class that is not one the algorithm can use (:meth:`can_use_policy`), naming the algorithm it
+        belongs to: also the policy of a model saved by another algorithm, which ``load`` passes here (before it would
+        fail deep inside). A policy name is SB3's to check.
+        """
+        if not isinstance(policy, type) or self.can_use_policy(policy):
+            return
+        name, owners = type(self).__name__, declaring_algorithms(policy)
+        aliases = list(self.policy_aliases.values())
+        bases = [
+            alias.__name__
+            for alias in aliases
+            if not any(other is not alias and issubclass(alias, other) for other in aliases)
+        ]
+        saved_by = " or ".join(owners)
+        loaders = " or ".join(f"{owner}.load" for owner in owners)
+        whose = f", the policy of {saved_by} (a model saved by {saved_by} is loaded with {loaders})" if owners else ""
+        raise ValueError(
+            f"{name} cannot use the policy class {policy.__module__}.{policy.__qualname__}{whose}: {name}'s policies are "
+            f"{' and '.join(bases)} and {'its' if len(bases) == 1 else 'their'} subclasses"
+        )
+
+    def _check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        """Refuse the env's spaces that the algorithm cannot take (SB3 would assert), naming it: non-``Box`` actions."""
+        check_action_space(action_space, type(self).__name__)
 
     # --- set-up --------------------------------------------------------------------------------------------------------
 
@@ -509,6 +632,25 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         state_dicts, saved_pytorch_variables = super()._get_torch_save_params()
         return [*state_dicts, "representation.optimizer"], saved_pytorch_variables
 
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """
+        SB3's ``load_replay_buffer``, the loaded buffer made to sample as the model's own
+        (:func:`~sb3_diffrep.common.buffers.sample_as`): the score model ``(s_{t+1}, r_t)``, the critic the returns of
+        the model's ``n_steps`` and ``gamma``, e.g. from a buffer saved by SB3's ``SAC(n_steps=3)``; a ``ValueError``
+        (the model's buffer kept) for a buffer that cannot.
+
+        :param path: Path (or file object) of the pickled replay buffer
+        :param truncate_last_traj: See SB3 (``HerReplayBuffer``)
+        """
+        own = self.replay_buffer
+        super().load_replay_buffer(path, truncate_last_traj)
+        assert self.replay_buffer is not None
+        try:
+            sample_as(self.replay_buffer, own, str(path) if isinstance(path, str | pathlib.Path) else "the file object")
+        except ValueError:
+            self.replay_buffer = own
+            raise
+
     @classmethod
     def load(  # type: ignore[override]
         cls: type[SelfDiffRepAlgorithm],
@@ -521,7 +663,9 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         **kwargs: Any,
     ) -> SelfDiffRepAlgorithm:
         """
-        SB3's ``load``, also accepting an env id for ``env`` (made as the constructor makes it).
+        SB3's ``load``, also accepting an env id for ``env`` (made as the constructor makes it). A model saved by
+        another algorithm (its policy class not one this algorithm can use) is refused, naming the algorithm it
+        belongs to, before anything is built (:meth:`_check_policy`, which the constructor calls).
 
         :param path: Path (or file object) of the saved model
         :param env: The environment to attach: a Gym env, a VecEnv, an env id or None

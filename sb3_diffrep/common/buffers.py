@@ -6,19 +6,24 @@ return as the reward (k ≤ n, cut at an episode end), which is what the critic'
 ``P(s_{t+1}|s_t, a_t)`` and the reward head ``r_t``: one-step quantities. :class:`OneStepNStepReplayBuffer` returns both
 for the same sampled transitions, so that the representation updates and the critic update of a gradient step see the
 same ``(s_t, a_t)``.
+
+Every one of these buffers stores one-step transitions ``(s_t, a_t, r_t, s_{t+1})``: ``n`` and ``γ`` enter only at
+sampling. A loaded buffer is therefore made to sample as the model's own one by changing its class and ``(n, γ)``
+(:func:`sample_as`), without loss.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import warnings
+from typing import NamedTuple, cast
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.buffers import NStepReplayBuffer
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-__all__ = ["NStepSamples", "OneStepNStepReplayBuffer", "one_step_transition"]
+__all__ = ["NStepSamples", "OneStepNStepReplayBuffer", "one_step_transition", "sample_as"]
 
 
 class NStepSamples(NamedTuple):
@@ -58,3 +63,73 @@ def one_step_transition(replay_data: ReplayBufferSamples | NStepSamples) -> tupl
     if isinstance(replay_data, NStepSamples):
         return replay_data.one_step_next_observations, replay_data.one_step_rewards
     return replay_data.next_observations, replay_data.rewards  # type: ignore[return-value]
+
+
+#: The buffer classes whose returns :func:`sample_as` converts: they store the same one-step transitions.
+CONVERTIBLE: tuple[type[ReplayBuffer], ...] = (ReplayBuffer, OneStepNStepReplayBuffer)
+
+
+def _returns(buffer: ReplayBuffer) -> tuple[int, float] | None:
+    """:return: ``(n, γ)`` of the n-step returns a buffer samples, ``None`` for one-step returns"""
+    return (buffer.n_steps, buffer.gamma) if isinstance(buffer, NStepReplayBuffer) else None
+
+
+def _settings(returns: tuple[int, float] | None) -> str:
+    """:return: The model settings that sample ``returns``"""
+    return "n_steps=1" if returns is None else f"n_steps={returns[0]}, gamma={returns[1]}"
+
+
+def sample_as(loaded: ReplayBuffer, own: ReplayBuffer | None, source: str) -> ReplayBuffer:
+    """
+    A loaded replay buffer (``load_replay_buffer``) made to sample as the model's own buffer ``own``: the score model
+    the one-step ``(s_{t+1}, r_t)``, the critic the returns of the model's ``(n, γ)``. Since the buffers of
+    :data:`CONVERTIBLE` (and SB3's ``NStepReplayBuffer``) store one-step transitions, changing the class and ``(n, γ)``
+    loses nothing: SB3's ``NStepReplayBuffer`` becomes a :class:`OneStepNStepReplayBuffer`, then a buffer whose
+    returns differ from ``own``'s takes ``own``'s (with a warning). A ``ValueError`` for what cannot be converted: another
+    ``NStepReplayBuffer`` subclass, another class whose returns differ from ``own``'s, a ``ReplayBuffer`` with
+    ``optimize_memory_usage`` (no ``NStepReplayBuffer``) for n-step returns.
+
+    :param loaded: The loaded buffer (changed in place)
+    :param own: The model's buffer before loading (``None``: only the one-step transitions are made readable)
+    :param source: The file it was loaded from, for messages
+    :return: ``loaded``
+    """
+    name = type(loaded).__name__
+    if isinstance(loaded, NStepReplayBuffer) and not isinstance(loaded, OneStepNStepReplayBuffer):
+        if type(loaded) is not NStepReplayBuffer:
+            raise ValueError(
+                f"The replay buffer of {source} is a {name}, whose samples carry no one-step "
+                f"transitions: the score model learns P(s_(t+1)|s, a). Save SB3's NStepReplayBuffer or a "
+                f"{OneStepNStepReplayBuffer.__name__} instead"
+            )
+        loaded.__class__ = OneStepNStepReplayBuffer  # s_{t+1}, r_t are stored: the score model's, beside SB3's sample
+    if own is None:
+        return loaded
+    found, wanted = _returns(loaded), _returns(own)
+    if found == wanted:
+        return loaded
+    if type(loaded) not in CONVERTIBLE or type(own) not in CONVERTIBLE:
+        raise ValueError(
+            f"The replay buffer of {source} ({name}, {_settings(found)}) cannot sample as this model's "
+            f"{type(own).__name__} ({_settings(wanted)}): only {', '.join(cls.__name__ for cls in CONVERTIBLE)} and SB3's "
+            f"NStepReplayBuffer convert. Load it into a model with {_settings(found)}"
+        )
+    if wanted is not None and loaded.optimize_memory_usage:
+        raise ValueError(
+            f"The replay buffer of {source} ({name}) has optimize_memory_usage=True, which n-step returns "
+            f"({_settings(wanted)}, this model's) do not support: load it into a model with n_steps=1"
+        )
+    if wanted is None:
+        loaded.__class__ = ReplayBuffer
+        for attribute in ("n_steps", "gamma"):
+            delattr(loaded, attribute)
+    else:
+        n_step = cast(OneStepNStepReplayBuffer, loaded)
+        n_step.__class__ = OneStepNStepReplayBuffer
+        n_step.n_steps, n_step.gamma = wanted
+    warnings.warn(
+        f"The replay buffer of {source} ({name}) sampled the returns of {_settings(found)}; it now samples those of "
+        f"this model's {_settings(wanted)} (the stored one-step transitions are unchanged)",
+        stacklevel=3,
+    )
+    return loaded

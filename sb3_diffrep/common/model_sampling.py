@@ -21,6 +21,7 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_diffrep.common.buffers import one_step_transition
 from sb3_diffrep.common.diffusion_targets import DictStateTarget, DiffusionTarget, LatentTarget, StateTarget
 from sb3_diffrep.common.losses import score_from_prediction
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
@@ -70,9 +71,9 @@ def model_score_fn(model: DiffRepModel, psi: th.Tensor) -> ScoreFn:
 
 def target_moments(model: DiffRepModel) -> tuple[th.Tensor, th.Tensor]:
     """
-    Mean ``m`` and covariance ``C`` of the diffusion targets (what the score model diffuses) over up to
-    ``MOMENT_SAMPLES`` transitions of the replay buffer, normalised as in training; the global numpy random state
-    is restored afterwards, so that sampling leaves training unchanged.
+    Mean ``m`` and covariance ``C`` of the diffusion targets (what the score model diffuses: those of the one-step
+    ``s_{t+1}``, also with n-step returns) over up to ``MOMENT_SAMPLES`` transitions of the replay buffer, normalised as
+    in training; the global numpy random state is restored afterwards, so that sampling leaves training unchanged.
 
     :param model: The model
     :return: ``(m (S,), C (S, S))``
@@ -88,7 +89,8 @@ def target_moments(model: DiffRepModel) -> tuple[th.Tensor, th.Tensor]:
         data = buffer.sample(min(MOMENT_SAMPLES, buffer.size() * model.n_envs), env=model._vec_normalize_env)
     finally:
         np.random.set_state(state)
-    targets = model.policy.diffusion_target(data.next_observations).double()
+    next_observations, _ = one_step_transition(data)  # s_{t+1}, what the score model learns, also with n-step returns
+    targets = model.policy.diffusion_target(next_observations).double()
     covariance = th.cov(targets.T).reshape(targets.shape[1], targets.shape[1]) if targets.shape[0] > 1 else None
     if covariance is None:
         covariance = th.zeros(targets.shape[1], targets.shape[1], dtype=th.float64, device=targets.device)

@@ -10,7 +10,7 @@ and the optional Polyak copy ψ̄ (:class:`TargetCriticPolicyMixin`).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, TypedDict
+from typing import Any, ClassVar, TypedDict
 
 import torch as th
 from gymnasium import spaces
@@ -25,7 +25,7 @@ from sb3_diffrep.common.diffusion_targets import DictStateTarget, DiffusionTarge
 from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.common.score_heads import ScoreHead, make_score_head
 from sb3_diffrep.common.settings import PSI_TARGET_MODES
-from sb3_diffrep.common.validation import check_arch, check_bool, check_choice, check_positive_int
+from sb3_diffrep.common.validation import check_action_space, check_arch, check_bool, check_choice, check_positive_int
 
 __all__ = [
     "DiffRepCritic",
@@ -242,9 +242,12 @@ class PsiCritic(BaseModel):
 class RepresentationPolicyMixin:
     """
     The representation side of a Diff-SR policy (``DiffRepSACPolicy``, ``DiffRepCrossQPolicy``): its options, checked
-    once, and the builders of ψ, the score head and the reward head. Put it before the SB3 policy in the bases.
+    once, the check of its spaces (:meth:`_check_spaces`) and the builders of ψ, the score head and the reward head.
+    Put it before the SB3 policy in the bases.
     """
 
+    #: The algorithm the policy is for, named by the errors of a policy built directly (``"DiffRepSAC"``)
+    algorithm_name: ClassVar[str]
     # Set by SB3's BasePolicy (declared for the reader and mypy).
     observation_space: spaces.Space
     action_space: spaces.Space
@@ -254,6 +257,16 @@ class RepresentationPolicyMixin:
     diffusion_target: DiffusionTarget
     diffusion_target_keys: list[str] | None
     make_features_extractor: Callable[[], BaseFeaturesExtractor]
+
+    def _check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        """
+        Refuse the spaces the policy cannot take, naming its algorithm (:attr:`algorithm_name`): the constructor's first
+        step, for a policy built directly (the algorithm checks the env's spaces before, naming itself).
+
+        :param observation_space: Observation space
+        :param action_space: Action space (a ``Box``)
+        """
+        check_action_space(action_space, self.algorithm_name)
 
     def _set_representation_options(
         self,
@@ -439,8 +452,9 @@ class TargetCriticPolicyMixin(RepresentationPolicyMixin):
         **kwargs: Any,
     ) -> None:
         """
-        Check and set the critic options and the representation options (:class:`RepresentationOptions`, taken from
-        ``kwargs``; see ``DiffRepSACPolicy`` for their meaning), then build the SB3 policy with the other arguments
+        Check the spaces (:meth:`~RepresentationPolicyMixin._check_spaces`), check and set the critic options and the
+        representation options (:class:`RepresentationOptions`, taken from ``kwargs``; see ``DiffRepSACPolicy`` for
+        their meaning), then build the SB3 policy with the other arguments
         (``optimizer_kwargs`` defaulting to :func:`default_optimizer_kwargs`).
 
         :param observation_space: Observation space
@@ -456,6 +470,7 @@ class TargetCriticPolicyMixin(RepresentationPolicyMixin):
         :param optimizer_kwargs: Its keyword arguments
         :param kwargs: The representation options and the SB3 policy's other keyword arguments
         """
+        self._check_spaces(observation_space, action_space)
         options = {key: kwargs.pop(key) for key in list(kwargs) if key in RepresentationOptions.__annotations__}
         self._set_critic_options(
             net_arch, critic_net_arch, n_critics, psi_target_mode, critic_trains_psi, diffusion_target_keys

@@ -39,8 +39,8 @@ def _check_count(name: str, value: Any, minimum: int, meaning: str = "") -> int:
 class DiffRepKwargs(TypedDict, total=False):
     """
     The Diff-SR settings as keyword arguments (``None``: not set), for an algorithm that takes them as
-    ``**diffrep_kwargs`` (``DiffRepSAC``, ``DiffRepCrossQ``; ``TargetCriticAlgorithm.__init__`` takes them out of its
-    ``**kwargs``, for ``DiffRepTD3``); see :class:`DiffRepSettings` and ``DiffRepSAC`` for their meaning.
+    ``**diffrep_kwargs`` (``DiffRepSAC``, ``DiffRepTD3``, ``DiffRepCrossQ``; read by
+    ``DiffRepAlgorithm._resolve_settings``); see :class:`DiffRepSettings` and ``DiffRepSAC`` for their meaning.
     """
 
     representation_updates: int | None

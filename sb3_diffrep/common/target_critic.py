@@ -6,18 +6,17 @@ The core of the Diff-SR algorithms whose critic has target networks (``DiffRepSA
 and orthonormality regulariser, and the Polyak updates of the heads, ψ̄ and the image encoder's copy behind a latent
 diffusion target. An algorithm supplies the next actions of the Bellman target (:meth:`~TargetCriticAlgorithm.
 _next_actions`: SAC's sample with its log-probability, TD3's smoothed target-policy action), its actor update, and
-when the actor and the targets update. Its constructor (:meth:`TargetCriticAlgorithm.__init__`) takes the Diff-SR settings
-and passes every other argument to the SB3 algorithm, so an algorithm that adds no argument of its own needs none.
+when the actor and the targets update. Its constructor (:meth:`TargetCriticAlgorithm.__init__`) is the one the
+algorithms' spelled-out constructors call: it reads the Diff-SR arguments, checks the env, builds the SB3 algorithm
+with the SB3 arguments it is given and stores the settings.
 """
 
 from __future__ import annotations
 
-import inspect
-import sys
-from typing import Any, ClassVar, cast
+from collections.abc import Mapping
+from typing import Any, cast
 
 import torch as th
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 
@@ -26,10 +25,18 @@ from sb3_diffrep.common.bonus import EllipticalBonus
 from sb3_diffrep.common.losses import orthonormality_regularizer
 from sb3_diffrep.common.policies import DiffRepCritic, PsiNetwork, TargetCriticPolicyMixin
 from sb3_diffrep.common.rff import RFFHead
-from sb3_diffrep.common.settings import DiffRepKwargs, DiffRepSettings
-from sb3_diffrep.common.validation import check_action_space, check_fraction, check_supported
+from sb3_diffrep.common.settings import DiffRepSettings
+from sb3_diffrep.common.validation import check_fraction, check_supported
 
-__all__ = ["TargetCriticAlgorithm"]
+__all__ = ["TARGET_CRITIC_DEFAULTS", "TargetCriticAlgorithm"]
+
+#: The defaults of the arguments of the critic update that are not Diff-SR settings (``DiffRepSAC``'s and
+#: ``DiffRepTD3``'s signatures spell them out; a test keeps them equal): a value other than its default is one set.
+TARGET_CRITIC_DEFAULTS: dict[str, Any] = dict(
+    encoder_tau=0.01, ucb_regularization=1.0, ucb_momentum=0.01, ucb_update_interval=10
+)
+#: The UCB bonus's constants, which act only with it (``ucb_coef > 0``).
+UCB_CONSTANTS = ("ucb_regularization", "ucb_momentum", "ucb_update_interval")
 
 
 def _concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchObs:
@@ -45,7 +52,8 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
     """
     The Diff-SR core of an SB3 algorithm with target critics (see the module docstring); its policy is a
     :class:`~sb3_diffrep.common.policies.TargetCriticPolicyMixin`. The constructor resolves and stores the settings;
-    an algorithm states its own conventions in :attr:`setting_defaults`, :attr:`variants` and
+    an algorithm states its own conventions in :attr:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm.setting_defaults`,
+    :attr:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm.variants` and
     :attr:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm.unsupported_settings`.
 
     Hooks an algorithm fills, besides :class:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm`'s actor and step hooks:
@@ -67,55 +75,33 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
     ucb_momentum: float
     ucb_update_interval: int
     ucb_bonus: EllipticalBonus | None
-    #: The algorithm's own defaults of Diff-SR settings, over a variant's (conventions of its base algorithm, e.g.
-    #: TD3's critic loss scale 1)
-    setting_defaults: ClassVar[dict[str, Any]] = {}
-    #: The variants the algorithm takes (``None`` stands for the library defaults); empty: all of them
-    variants: ClassVar[tuple[str | None, ...]] = ()
-    #: The constructor's signature of an algorithm that has none of its own (:meth:`__init_subclass__`)
-    __signature__: ClassVar[inspect.Signature | None]
-
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        """
-        Give an algorithm that has no constructor of its own (``DiffRepTD3``) the signature it takes, for ``help()``,
-        IDEs and the API docs: the SB3 algorithm's arguments with their defaults, then this core's keyword-only ones,
-        then the Diff-SR settings (``**diffrep_kwargs``), instead of ``*args, **kwargs``.
-        """
-        super().__init_subclass__(**kwargs)
-        if cls.__init__ is not TargetCriticAlgorithm.__init__:
-            cls.__signature__ = None  # its own constructor's signature (inspect's default)
-            return
-        sb3_parameters = inspect.signature(super().__init__).parameters
-        core_parameters = inspect.signature(TargetCriticAlgorithm.__init__).parameters.values()
-        parameters = [parameter for name, parameter in sb3_parameters.items() if name != "self"]
-        parameters += [p for p in core_parameters if p.kind is p.KEYWORD_ONLY and p.name not in sb3_parameters]
-        settings = inspect.Parameter("diffrep_kwargs", inspect.Parameter.VAR_KEYWORD, annotation="Unpack[DiffRepKwargs]")
-        cls.__signature__ = inspect.Signature([*parameters, settings])
 
     def __init__(
         self,
         policy: Any,
         env: GymEnv | str | None,
-        *args: Any,
-        variant: str | None = None,
-        encoder_tau: float = 0.01,
-        ucb_regularization: float = 1.0,
-        ucb_momentum: float = 0.01,
-        ucb_update_interval: int = 10,
-        check_finite: bool = True,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        _init_setup_model: bool = True,
-        **kwargs: Any,
+        sb3_kwargs: dict[str, Any],
+        *,
+        variant: str | None,
+        encoder_tau: float,
+        ucb_regularization: float,
+        ucb_momentum: float,
+        ucb_update_interval: int,
+        check_finite: bool,
+        policy_kwargs: dict[str, Any] | None,
+        verbose: int,
+        _init_setup_model: bool,
+        diffrep_kwargs: Mapping[str, Any],
     ) -> None:
         """
-        Resolve the Diff-SR settings (:meth:`DiffRepSettings.resolve <sb3_diffrep.common.settings.DiffRepSettings.
-        resolve>`), make the env (as SB3 would, for a clear error on an unsupported action space), build the SB3
-        algorithm with every other argument, store the settings, then set up the model.
+        Called by the algorithm's constructor, which names every argument: read the Diff-SR arguments
+        (:meth:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm._resolve_settings`), check the policy and make the env
+        (:meth:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm._checked_env`), build the SB3 algorithm, store the
+        settings, refuse those that cannot act (:meth:`_inactive_settings`), then set up the model.
 
         :param policy: The policy, as SB3 takes it
         :param env: The environment, as SB3 takes it
-        :param args: The SB3 algorithm's other positional arguments
+        :param sb3_kwargs: The SB3 algorithm's other arguments (``SAC.__init__``'s, ``TD3.__init__``'s), by name
         :param variant: See ``DiffRepSAC``
         :param encoder_tau: See ``DiffRepSAC``
         :param ucb_regularization: See ``DiffRepSAC``
@@ -125,36 +111,26 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
         :param policy_kwargs: See ``DiffRepSAC``
         :param verbose: See SB3
         :param _init_setup_model: Whether to build the networks now
-        :param kwargs: The Diff-SR settings (:class:`~sb3_diffrep.common.settings.DiffRepKwargs`) and the SB3
-            algorithm's keyword arguments
+        :param diffrep_kwargs: The algorithm's ``**diffrep_kwargs``: the Diff-SR settings
+            (:class:`~sb3_diffrep.common.settings.DiffRepKwargs`), and any keyword argument its signature does not name
         """
-        name = type(self).__name__
-        settings_given = {key: kwargs.pop(key) for key in list(kwargs) if key in DiffRepKwargs.__annotations__}
+        # The user called the algorithm's constructor, which called this.
+        settings, policy_kwargs = self._resolve_settings(variant, diffrep_kwargs, policy_kwargs, stacklevel=4)
+        env = self._checked_env(policy, env, verbose)
         sb3_init: Any = super().__init__  # the SB3 algorithm's after this core in the bases (SAC's, TD3's)
-        accepted = inspect.signature(sb3_init).parameters
-        unknown = [key for key in kwargs if key not in accepted]
-        if unknown:  # before any env is made, naming this class (as Python would for its own signature)
-            raise TypeError(f"{name}.__init__() got an unexpected keyword argument {unknown[0]!r}")
-        # A setting given as None is the default (not given).
-        check_supported(name, {k: v for k, v in settings_given.items() if v is not None}, self.unsupported_settings)
-        if self.variants and variant not in self.variants:
-            raise ValueError(f"{name} takes variant={' or '.join(map(repr, self.variants))}, got {variant!r}")
-        # The deprecation warning of an old setting name points at the user's line, above this object's constructors.
-        depth, frame = 1, sys._getframe(1)
-        while frame is not None and frame.f_code.co_name == "__init__" and frame.f_locals.get("self") is self:
-            depth, frame = depth + 1, frame.f_back  # type: ignore[assignment]
-        del frame
-        settings, policy_kwargs = DiffRepSettings.resolve(
-            variant, settings_given, policy_kwargs, name, defaults=self.setting_defaults, stacklevel=2 + depth
-        )
-        if env is not None:
-            env = maybe_make_env(env, verbose)
-            check_action_space(env.action_space, name)
-        sb3_init(policy, env, *args, policy_kwargs=policy_kwargs, verbose=verbose, _init_setup_model=False, **kwargs)
+        sb3_init(policy, env, policy_kwargs=policy_kwargs, verbose=verbose, _init_setup_model=False, **sb3_kwargs)
         self.variant = variant
         self._store_target_settings(settings, check_finite, encoder_tau, ucb_regularization, ucb_momentum, ucb_update_interval)
+        # The arguments set: a Diff-SR setting given (not None), a value other than the default.
+        constants = dict(encoder_tau=encoder_tau, ucb_regularization=ucb_regularization, ucb_momentum=ucb_momentum)
+        constants["ucb_update_interval"] = ucb_update_interval
+        given = {key: value for key, value in constants.items() if value != TARGET_CRITIC_DEFAULTS[key]}
+        if diffrep_kwargs.get("psi_tau") is not None:
+            given["psi_tau"] = diffrep_kwargs["psi_tau"]
+        check_supported(type(self).__name__, given, self._inactive_settings())
         if _init_setup_model:
             self._setup_model()
+            check_supported(type(self).__name__, given, self._inactive_settings())  # encoder_tau: known once built
 
     def _store_target_settings(
         self,
@@ -187,6 +163,29 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
         self.ucb_momentum = ucb_momentum
         self.ucb_update_interval = ucb_update_interval
         self.ucb_bonus = None
+
+    def _inactive_settings(self) -> dict[str, tuple[Any, str]]:
+        """
+        The settings of the critic update that cannot act in this model's configuration, in the form of
+        :attr:`~sb3_diffrep.common.algorithm.DiffRepAlgorithm.unsupported_settings` (refused when set, by the
+        constructor): ``psi_tau`` without ψ̄, the UCB constants without the bonus and, once the policy is built,
+        ``encoder_tau`` without an image input diffused through a copy of ψ's encoder.
+
+        :return: Setting name → ``(None, why it has no effect)``
+        """
+        inactive: dict[str, tuple[Any, str]] = {}
+        if self.psi_target_mode == "online":
+            reason = "it has no effect with psi_target_mode='online' (no Polyak copy ψ̄; 'ema_next' and 'ema' make one)"
+            inactive["psi_tau"] = (None, reason)
+        if self.ucb_coef == 0:
+            inactive.update(dict.fromkeys(UCB_CONSTANTS, (None, "it has no effect with ucb_coef=0 (the UCB bonus is off)")))
+        if "_encoder_params" in self.__dict__ and not self._encoder_params:
+            reason = (
+                "it has no effect without an image input (CnnPolicy, or an image key of Dict observations in "
+                "diffusion_target_keys): there is no copy of ψ's encoder to update"
+            )
+            inactive["encoder_tau"] = (None, reason)
+        return inactive
 
     def _setup_model(self) -> None:
         super()._setup_model()

@@ -25,8 +25,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from sb3_contrib import CrossQ
-from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
@@ -35,11 +35,12 @@ from typing_extensions import Unpack
 
 from sb3_diffrep.common.algorithm import DiffRepAlgorithm, StepInputs
 from sb3_diffrep.common.policies import DiffRepRepresentation
-from sb3_diffrep.common.settings import DiffRepKwargs, DiffRepSettings
-from sb3_diffrep.common.validation import check_action_space, check_bool, check_supported
+from sb3_diffrep.common.settings import DiffRepKwargs
+from sb3_diffrep.common.validation import check_bool
 from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQCritic, DiffRepCrossQPolicy, MlpPolicy, check_observation_space
 
-#: Diff-SR settings of DiffRepSAC that DiffRepCrossQ fixes, with the value it uses.
+#: Diff-SR settings of DiffRepSAC that DiffRepCrossQ fixes, with the value it uses (its
+#: :attr:`~DiffRepCrossQ.setting_defaults`; another value is refused, :data:`UNSUPPORTED_SETTINGS`).
 FIXED_SETTINGS: dict[str, Any] = dict(
     psi_target_mode="online",
     psi_tau=None,
@@ -66,42 +67,6 @@ UNSUPPORTED_SETTINGS: dict[str, tuple[Any, str]] = {
     "critic_loss_coef": (0.5, "the critic loss is CrossQ's 0.5·Σ_k MSE"),
     "temperature_loss": ("log_alpha", "the temperature loss is CrossQ's −log α·(log π + H̄)"),
 }
-
-
-def _refuse(given: dict[str, Any], unsupported: dict[str, tuple[Any, str]]) -> None:
-    """
-    Raise for the keyword arguments DiffRepCrossQ does not take: unknown ones, and those it refuses, saying why.
-
-    :param given: The keyword arguments given
-    :param unsupported: The algorithm's :attr:`~DiffRepCrossQ.unsupported_settings`
-    """
-    for name in given:
-        if name not in unsupported and name not in DiffRepKwargs.__annotations__:
-            raise TypeError(f"DiffRepCrossQ.__init__() got an unexpected keyword argument {name!r}")
-    check_supported("DiffRepCrossQ", given, unsupported)
-
-
-def _resolve_settings(
-    diffrep_kwargs: dict[str, Any], policy_kwargs: dict[str, Any] | None, unsupported: dict[str, tuple[Any, str]]
-) -> tuple[DiffRepSettings, dict[str, Any]]:
-    """
-    :param diffrep_kwargs: The Diff-SR keyword arguments given
-    :param policy_kwargs: The ``policy_kwargs`` given
-    :param unsupported: The algorithm's :attr:`~DiffRepCrossQ.unsupported_settings`
-    :return: DiffRepCrossQ's settings and ``policy_kwargs``: DiffRepSAC's arguments that have no meaning here, or a
-        value other than the one CrossQ fixes (:data:`FIXED_SETTINGS`), are refused (:func:`_refuse`)
-    """
-    _refuse(diffrep_kwargs, unsupported)
-    user_policy_kwargs = dict(policy_kwargs or {})
-    if user_policy_kwargs.get("psi_target_mode", "online") != "online":
-        _refuse({"psi_target_mode": user_policy_kwargs["psi_target_mode"]}, unsupported)
-    settings, policy_kwargs = DiffRepSettings.resolve(
-        None, {**diffrep_kwargs, **FIXED_SETTINGS}, user_policy_kwargs, "DiffRepCrossQ", stacklevel=4
-    )
-    # The algorithm reads these two (ψ is always online; the critic step routes the critic loss's gradient to ψ).
-    del policy_kwargs["psi_target_mode"], policy_kwargs["critic_trains_psi"]
-    check_bool("critic_trains_psi", settings.critic_trains_psi)  # DiffRepSAC's policy checks it; this one has none
-    return settings, policy_kwargs
 
 
 class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
@@ -185,6 +150,7 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
     critic: DiffRepCrossQCritic  # type: ignore[assignment]
     representation: DiffRepRepresentation
     unsupported_settings: ClassVar[dict[str, tuple[Any, str]]] = UNSUPPORTED_SETTINGS
+    setting_defaults: ClassVar[dict[str, Any]] = FIXED_SETTINGS
     # Fixed (FIXED_SETTINGS): CrossQ's critic loss 0.5·Σ_k MSE and temperature loss −log α·(log π + H̄).
     critic_loss_coef = FIXED_SETTINGS["critic_loss_coef"]
     temperature_loss = FIXED_SETTINGS["temperature_loss"]
@@ -221,11 +187,17 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
         _init_setup_model: bool = True,
         **diffrep_kwargs: Unpack[DiffRepKwargs],
     ):
-        settings, policy_kwargs = _resolve_settings(dict(diffrep_kwargs), policy_kwargs, self.unsupported_settings)
-        env = self._checked_env(policy, env, policy_delay, verbose)
+        # The user called this constructor, which called _resolve_settings (FIXED_SETTINGS: setting_defaults).
+        settings, policy_kwargs = self._resolve_settings(None, diffrep_kwargs, policy_kwargs, stacklevel=3)
+        # The algorithm reads these two (ψ is always online; the critic step routes the critic loss's gradient to ψ).
+        del policy_kwargs["psi_target_mode"], policy_kwargs["critic_trains_psi"]
+        check_bool("critic_trains_psi", settings.critic_trains_psi)  # DiffRepSAC's policy checks it; this one has none
+        checked_env = self._checked_env(policy, env, verbose)
+        if isinstance(policy_delay, bool) or not isinstance(policy_delay, int | np.integer) or policy_delay < 1:
+            raise ValueError(f"policy_delay must be an int >= 1 (1: the actor updates at every step), got {policy_delay!r}")
         super().__init__(
             policy,
-            env,
+            checked_env,  # type: ignore[arg-type]  # None: a model being loaded (as SB3 passes it)
             learning_rate=learning_rate,
             buffer_size=buffer_size,
             learning_starts=learning_starts,
@@ -256,20 +228,19 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
         if _init_setup_model:
             self._setup_model()
 
-    def _checked_env(self, policy: Any, env: GymEnv | str | None, policy_delay: Any, verbose: int) -> Any:
-        """:return: The env, made here (as SB3 would) to give clear errors for the policy, spaces and policy delay"""
+    def _check_policy(self, policy: Any) -> None:
+        """A policy name other than ``"MlpPolicy"`` is refused here (images and ``Dict`` observations: DiffRepSAC)."""
         if isinstance(policy, str) and policy not in self.policy_aliases:
             raise ValueError(
                 f"DiffRepCrossQ supports policy='MlpPolicy' only (as CrossQ; vector and discrete observations), got "
                 f"policy={policy!r}; for images or Dict observations use DiffRepSAC"
             )
-        if env is not None:
-            env = maybe_make_env(env, verbose)
-            check_action_space(env.action_space, "DiffRepCrossQ")
-            check_observation_space(env.observation_space)
-        if isinstance(policy_delay, bool) or not isinstance(policy_delay, int | np.integer) or policy_delay < 1:
-            raise ValueError(f"policy_delay must be an int >= 1 (1: the actor updates at every step), got {policy_delay!r}")
-        return env
+        super()._check_policy(policy)
+
+    def _check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        """Non-``Box`` actions, and the observations its ``MlpPolicy`` cannot read (images, ``Dict``)."""
+        super()._check_spaces(observation_space, action_space)
+        check_observation_space(observation_space)
 
     def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:
         """α of this step (before its temperature update, as in CrossQ), detached from log α."""

@@ -26,7 +26,7 @@ from sb3_diffrep.common.policies import (
     RepresentationPolicyMixin,
 )
 from sb3_diffrep.common.rff import PreNormRFFHead
-from sb3_diffrep.common.validation import check_action_space, check_arch, check_bool, check_positive_int
+from sb3_diffrep.common.validation import check_arch, check_bool, check_positive_int
 
 __all__ = ["DEFAULT_NET_ARCH", "DiffRepCrossQCritic", "DiffRepCrossQPolicy", "MlpPolicy", "check_observation_space"]
 
@@ -176,6 +176,7 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
     :param psi_input_embedding: Width of separate s and a embedding towers before ψ's MLP (2025 code: 128)
     """
 
+    algorithm_name = "DiffRepCrossQ"
     critic: DiffRepCrossQCritic  # type: ignore[assignment]
     representation: DiffRepRepresentation
     diffusion_target: DiffusionTarget
@@ -208,8 +209,7 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
         reward_net_arch: list[int] | None = None,
         **representation_options: Unpack[RepresentationOptions],
     ):
-        check_action_space(action_space, "DiffRepCrossQ")
-        check_observation_space(observation_space)
+        self._check_spaces(observation_space, action_space)
         if not check_bool("policy_kwargs['batch_norm']", batch_norm):
             raise ValueError(
                 "policy_kwargs['batch_norm']=False is not supported: DiffRepCrossQ's Q heads are CrossQ's batch-"
@@ -256,6 +256,11 @@ class DiffRepCrossQPolicy(RepresentationPolicyMixin, CrossQPolicy):
             n_critics=n_critics,
             share_features_extractor=share_features_extractor,
         )
+
+    def _check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        """Non-``Box`` actions (the mixin's check), and the observations ``MlpPolicy`` cannot read (images, ``Dict``)."""
+        super()._check_spaces(observation_space, action_space)
+        check_observation_space(observation_space)
 
     def _build(self, lr_schedule: Schedule) -> None:
         # The representation first: CrossQ's _build makes the actor, then the critic (make_critic reads ψ).

@@ -98,10 +98,10 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
     :param psi_target_mode: ``"online"`` (ψ for all features, 2024 code), ``"ema_next"`` (a Polyak copy ψ̄ for
         the next-state features of the Bellman target) or ``"ema"`` (ψ̄ for all critic and actor features,
         2025 code). Default ``"online"``
-    :param psi_tau: Polyak coefficient of ψ̄ (None: ``tau``)
+    :param psi_tau: Polyak coefficient of ψ̄ (None: ``tau``). Refused with ``psi_target_mode="online"`` (no ψ̄)
     :param encoder_tau: Image observations (``CnnPolicy``) and image keys of ``Dict`` observations: Polyak
         coefficient of the copy of ψ's encoder that computes the latent diffusion target (0.01, the authors' image
-        code), updated with the other targets
+        code), updated with the other targets. A value other than the default is refused without an image input
     :param critic_trains_psi: Whether the critic loss also trains ψ (as the image code does). ψ keeps one optimizer,
         the representation's (``representation_lr``), which then takes a second step per gradient step on the critic
         loss's gradient. Default False
@@ -109,7 +109,8 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
         ``learning_starts`` (0.01 in the 2024 code). Default 0
     :param ucb_coef: Scale ``c`` of the elliptical UCB bonus ``c·√(φᵀΣ⁻¹φ)`` added to the reward in the critic
         target (paper Algorithm 1; 0 disables it, as in both reference codes)
-    :param ucb_regularization: ``λ`` of ``Σ = λI + Σφφᵀ``
+    :param ucb_regularization: ``λ`` of ``Σ = λI + Σφφᵀ``. Like ``ucb_momentum`` and ``ucb_update_interval``, a value
+        other than the default is refused with ``ucb_coef=0`` (a setting that cannot act is refused, naming it)
     :param ucb_momentum: Rate of the running feature covariance behind ``Σ``
     :param ucb_update_interval: Recompute ``Σ⁻¹`` every this many gradient steps
     :param critic_loss_coef: Scale of the critic loss ``c·Σ_k MSE(Q_k, target)``: 0.5 as in SB3 (2024 code: 1)
@@ -181,39 +182,41 @@ class DiffRepSAC(TargetCriticAlgorithm, SAC):
         super().__init__(
             policy,
             env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            ent_coef=ent_coef,
-            target_update_interval=target_update_interval,
-            target_entropy=target_entropy,
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
+            dict(
+                learning_rate=learning_rate,
+                buffer_size=buffer_size,
+                learning_starts=learning_starts,
+                batch_size=batch_size,
+                tau=tau,
+                gamma=gamma,
+                train_freq=train_freq,
+                gradient_steps=gradient_steps,
+                action_noise=action_noise,
+                replay_buffer_class=replay_buffer_class,
+                replay_buffer_kwargs=replay_buffer_kwargs,
+                optimize_memory_usage=optimize_memory_usage,
+                n_steps=n_steps,
+                ent_coef=ent_coef,
+                target_update_interval=target_update_interval,
+                target_entropy=target_entropy,
+                use_sde=use_sde,
+                sde_sample_freq=sde_sample_freq,
+                use_sde_at_warmup=use_sde_at_warmup,
+                stats_window_size=stats_window_size,
+                tensorboard_log=tensorboard_log,
+                seed=seed,
+                device=device,
+            ),
             variant=variant,
             encoder_tau=encoder_tau,
             ucb_regularization=ucb_regularization,
             ucb_momentum=ucb_momentum,
             ucb_update_interval=ucb_update_interval,
             check_finite=check_finite,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
             _init_setup_model=_init_setup_model,
-            **diffrep_kwargs,
+            diffrep_kwargs=diffrep_kwargs,
         )
 
     def _step_inputs(self, replay_data: ReplayBufferSamples, logs: dict[str, list[float]], step: int) -> StepInputs:

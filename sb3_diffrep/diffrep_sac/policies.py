@@ -164,6 +164,7 @@ class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc
     :param actor_ortho_init: Orthogonal initialisation of the actor (2024 code)
     """
 
+    algorithm_name = "DiffRepSAC"
     actor: DiffRepActor
     critic: DiffRepCritic  # type: ignore[assignment]
     critic_target: DiffRepCritic  # type: ignore[assignment]
@@ -198,7 +199,6 @@ class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc
         actor_ortho_init: bool = False,
         **representation_options: Unpack[RepresentationOptions],
     ):
-        check_action_space(action_space, "DiffRepSAC")
         check_bool("policy_kwargs['share_features_extractor']", share_features_extractor)
         self.actor_log_std_bounds = actor_log_std_bounds
         self.actor_layer_norm, self.actor_ortho_init = actor_layer_norm, actor_ortho_init

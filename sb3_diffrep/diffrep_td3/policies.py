@@ -12,7 +12,7 @@ from stable_baselines3.td3.policies import Actor, TD3Policy
 
 from sb3_diffrep.common.policies import TargetCriticPolicyMixin
 from sb3_diffrep.common.torch_layers import layer_norm_mlp
-from sb3_diffrep.common.validation import check_action_space, check_bool
+from sb3_diffrep.common.validation import check_bool
 
 
 class DiffRepTD3Policy(TargetCriticPolicyMixin, TD3Policy):  # type: ignore[misc]
@@ -25,6 +25,7 @@ class DiffRepTD3Policy(TargetCriticPolicyMixin, TD3Policy):  # type: ignore[misc
     code's). ``share_features_extractor`` must be False: ψ and the actor each have their own extractor.
     """
 
+    algorithm_name = "DiffRepTD3"
     default_features_extractor: ClassVar[type[BaseFeaturesExtractor]] = FlattenExtractor
 
     def __init__(
@@ -37,7 +38,6 @@ class DiffRepTD3Policy(TargetCriticPolicyMixin, TD3Policy):  # type: ignore[misc
         actor_layer_norm: bool = False,
         **kwargs: Any,
     ) -> None:
-        check_action_space(action_space, "DiffRepTD3")
         if check_bool("policy_kwargs['share_features_extractor']", share_features_extractor):
             raise ValueError("policy_kwargs['share_features_extractor']=True is not supported by DiffRepTD3")
         self.actor_layer_norm = check_bool("policy_kwargs['actor_layer_norm']", actor_layer_norm)
