@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import sb3_diffrep.benchmark.resume as resume_module
+import sb3_diffrep.benchmark.runner as resume_module
 from sb3_diffrep.benchmark import CSV_FIELDS, main, zoo_entry
 from sb3_diffrep.benchmark.profiles import Label
 from sb3_diffrep.benchmark.runner import run_one

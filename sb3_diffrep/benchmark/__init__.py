@@ -5,8 +5,9 @@ A run's way through the package: a campaign (:mod:`~sb3_diffrep.benchmark.profil
 :mod:`~sb3_diffrep.benchmark.cli`) → run specs (:mod:`~sb3_diffrep.benchmark.spec`: zoo entry by
 :mod:`~sb3_diffrep.benchmark.config`, settings, digest) → an executor (:mod:`~sb3_diffrep.benchmark.executors`: this
 process, a process pool, dask.distributed) → one run (:mod:`~sb3_diffrep.benchmark.runner`: build, train, evaluate,
-checkpoint with :mod:`~sb3_diffrep.benchmark.resume`) → records on disk (:mod:`~sb3_diffrep.benchmark.records`) →
-the summary (:mod:`~sb3_diffrep.benchmark.summary`, :mod:`~sb3_diffrep.benchmark.stats`).
+checkpoint, resume) → records on disk (:mod:`~sb3_diffrep.benchmark.records`) → the summary
+(:mod:`~sb3_diffrep.benchmark.summary`, :mod:`~sb3_diffrep.benchmark.stats`) and the overview's figures and tables
+(:mod:`~sb3_diffrep.benchmark.report`).
 (Env steps/s side by side: :mod:`sb3_diffrep.throughput`.)
 """
 

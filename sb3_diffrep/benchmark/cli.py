@@ -53,7 +53,7 @@ _OPTIONS: dict[str, dict[str, Any]] = {
     "--steps": dict(type=int, help="env steps per run (overrides the profile's budgets)"),
     "--seeds": dict(type=int, help="number of seeds (0 .. K-1)"),
     "--seed": dict(type=int, nargs="+", metavar="S", help="exactly these seeds (a campaign split across machines)"),
-    "--summarize": dict(action="store_true", help="write summary.md and the curves of --out from the runs on disk only"),
+    "--summarize": dict(action="store_true", help="write summary.md, overview.md and the figures of --out from its runs only"),
     "--reference": dict(
         type=Path, metavar="DIR", help="fully observed tasks' results: the summary adds the price of partial observability"
     ),
@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> None:
         if not envs:
             parser.error(f"--summarize: no runs under {out / 'runs'}")
         summarize(out, envs, first, window, args.reference)
-        print(f"wrote {out / 'summary.md'} and the curves of {len(envs)} env(s) from the runs on disk")
+        print(f"wrote {out / 'summary.md'}, overview.md and the curves of {len(envs)} env(s) from the runs on disk")
         return
     if not (args.envs or profile.envs):
         parser.error("give --envs or --profile")

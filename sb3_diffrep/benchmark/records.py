@@ -192,7 +192,7 @@ class RunRecord:
     """
     A run's ``seed<k>.json``: its identity (:meth:`~sb3_diffrep.benchmark.spec.RunSpec.record`) and its sessions.
     Every start appends one (its step, commit, dirty flag, torch threads, versions), so a run resumed on other code
-    says so; :meth:`finish` marks it finished.
+    says so; :meth:`end` marks it finished or stopped early.
 
     :param path: The JSON file
     :param record: The run's identity
@@ -217,16 +217,19 @@ class RunRecord:
         self.data["commit"] = session["commit"]
         write_record(self.path, self.data)
 
-    def finish(self) -> None:
-        """Mark the run finished."""
-        self.data["finished"] = True
+    def end(self, step: int, budget: int) -> None:
+        """
+        Mark the run finished where it reached its budget (``seed<k>.done``, then the JSON), else ended at env step
+        ``step``, short of it (a callback stopped it): not finished, ``stopped_early_at`` (the JSON, then ``seed<k>.stopped``).
+        """
+        if step >= budget:
+            self.path.with_suffix(".done").touch()
+        else:
+            self.data["stopped_early_at"] = step
+        self.data["finished"] = step >= budget
         write_record(self.path, self.data)
-
-    def stop_early(self, step: int) -> None:
-        """Record that the run ended at env step ``step``, short of its budget (a callback stopped it): not finished."""
-        self.data["finished"] = False
-        self.data["stopped_early_at"] = step
-        write_record(self.path, self.data)
+        if step < budget:
+            self.path.with_suffix(".stopped").touch()
 
 
 def seed_order(path: Path) -> tuple[int, str]:

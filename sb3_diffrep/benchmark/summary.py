@@ -2,13 +2,16 @@
 The benchmark's report, from the runs on disk alone: ``summary.md`` (per env, one row per run folder: final return,
 IQM with a bootstrap CI, AUC, env steps to SAC's final return after the warm-up, the paper's last-window mean, env
 steps/s; where the labels' budgets differ, the return of every label at each budget; the return at equal wall-clock;
-success rates; settings and commits), the curves against env steps and
-wall-clock time, and with a ``reference`` folder the price of partial observability of the ``-MaskedVel-v5`` tasks.
-Every column is defined in the docs (``docs/guide/benchmark.md``, "The summary").
+success rates; settings and commits), the curves against env steps and wall-clock time (each label in its algorithm's
+colour and marker, :func:`styles`, as in every figure), and with a ``reference`` folder the price of partial
+observability of the ``-MaskedVel-v5`` tasks. Every column is defined in the docs (``docs/guide/benchmark.md``, "The
+summary"). :func:`summarize` also writes the overview's figures and table (:mod:`~sb3_diffrep.benchmark.report`, where
+rliable is installed).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections import Counter
 from collections.abc import Sequence
 from functools import partial
@@ -33,7 +36,43 @@ _TABLE_HEADER = [
     "| env steps/s | × SAC |",
     "|---|---|---|---|---|---|---|---|---|---|",
 ]
-_WALL_CLOCK_NOTE = "wall-clock curves compare algorithms only if every run had a CPU core to itself"
+WALL_CLOCK_NOTE = "wall-clock curves compare algorithms only if every run had a CPU core to itself"
+
+#: Colour (Okabe and Ito's colour-blind-safe palette) and marker of each algorithm's labels, in every figure.
+FAMILIES: dict[str, tuple[str, str]] = {
+    "diffrep_sac": ("#D55E00", "o"),
+    "sac": ("#0072B2", "s"),
+    "diffrep_crossq": ("#CC79A7", "D"),
+    "crossq": ("#009E73", "^"),
+    "diffrep_td3": ("#E69F00", "P"),
+    "td3": ("#56B4E9", "v"),
+    "ppo_lstm": ("#000000", "X"),
+    "tqc": ("#F0E442", "h"),
+}
+_DASHES: list[Any] = ["-", "--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3)), (0, (8, 2)), (0, (3, 1, 1, 1, 1, 1))]
+_DASHES += [(0, (8, 2, 1, 2)), (0, (2, 1))]
+
+
+def family(name: str) -> str:
+    """:return: A run name's algorithm: the longest of :data:`FAMILIES` it is or begins (``<it>_``), else its label"""
+    label = name.partition("@")[0]
+    return max((key for key in FAMILIES if label == key or label.startswith(key + "_")), key=len, default=label)
+
+
+def styles(names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """
+    :param names: Run names
+    :return: Name → matplotlib keywords: its algorithm's colour and marker; a solid line and a filled marker for the
+        algorithm's own label, the other line styles and open markers for its variants (in name order)
+    """
+    found = {}
+    for name in names:
+        variants = sorted(other for other in names if family(other) == family(name) and other != family(other))
+        index = 1 + variants.index(name) if name in variants else 0
+        colour, marker = FAMILIES.get(family(name), ("#777777", "*"))
+        face = colour if index == 0 else "white"
+        found[name] = dict(color=colour, marker=marker, linestyle=_DASHES[index % len(_DASHES)], markerfacecolor=face)
+    return found
 
 
 def finished_runs(
@@ -77,17 +116,17 @@ def label_runs(found: dict[str, tuple[list[np.ndarray], list[dict[str, Any]]]], 
     return best, found[best][0] if best else []
 
 
-def _common(runs: list[np.ndarray], field: str) -> tuple[np.ndarray, np.ndarray]:
+def common_evaluations(runs: list[np.ndarray], field: str) -> tuple[np.ndarray, np.ndarray]:
     """:return: The evaluation steps all seeds have, and ``field`` on them (seeds × evaluations)"""
     length = min(len(run) for run in runs)
     return runs[0]["step"][:length], np.stack([run[field][:length] for run in runs])
 
 
-def _plot(axis: Any, x: np.ndarray, curves: np.ndarray, label: str) -> None:
-    """Mean ± std over seeds."""
+def _plot(axis: Any, x: np.ndarray, curves: np.ndarray, label: str, style: dict[str, Any]) -> None:
+    """Mean ± std over seeds, in the label's :func:`styles`."""
     mean, std = curves.mean(axis=0), curves.std(axis=0)
-    axis.plot(x, mean, label=label)
-    axis.fill_between(x, mean - std, mean + std, alpha=0.2)
+    axis.plot(x, mean, label=label, markersize=3, **style)
+    axis.fill_between(x, mean - std, mean + std, alpha=0.2, color=style["color"])
 
 
 def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
@@ -96,7 +135,7 @@ def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     for label, runs in runs_by_label.items():
         if "eval_success_rate" not in (runs[0].dtype.names or ()) or np.all(np.isnan(runs[0]["eval_success_rate"])):
             continue
-        steps, rates = _common(runs, "eval_success_rate")
+        steps, rates = common_evaluations(runs, "eval_success_rate")
         rows[label] = (steps, rates.mean(axis=0), rates.std(axis=0))
     if not rows:
         return []
@@ -122,17 +161,17 @@ def _iqm_text(values: np.ndarray, fewer: str = "–") -> str:
     return f"{iqm:.1f} [{low:.1f}, {high:.1f}]"
 
 
-def _budget(runs: list[np.ndarray]) -> int:
+def budget_of(runs: list[np.ndarray]) -> int:
     """:return: A label's budget: the env steps of the last evaluation that all its seeds have"""
     return min(int(run["step"][-1]) for run in runs)
 
 
 def _budgets(runs_by_label: dict[str, list[np.ndarray]]) -> list[int]:
-    """:return: The labels' budgets (:func:`_budget`), sorted"""
-    return sorted({_budget(runs) for runs in runs_by_label.values()})
+    """:return: The labels' budgets (:func:`budget_of`), sorted"""
+    return sorted({budget_of(runs) for runs in runs_by_label.values()})
 
 
-def _returns_at(runs: list[np.ndarray], step: int) -> np.ndarray:
+def returns_at(runs: list[np.ndarray], step: int) -> np.ndarray:
     """:return: Each seed's evaluation return at ``step`` (interpolated linearly between its evaluations)"""
     return np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in runs])
 
@@ -147,7 +186,7 @@ def _budget_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     for label, runs in runs_by_label.items():
         cells = []
         for budget in budgets:
-            values = _returns_at(runs, budget) if budget <= _budget(runs) else None
+            values = returns_at(runs, budget) if budget <= budget_of(runs) else None
             cells.append("–" if values is None else _iqm_text(values, f"{values.mean():.1f} (mean of {len(runs)})"))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
@@ -162,7 +201,7 @@ def _row(
     auc = np.array([area_under_curve(run["step"], run["eval_return_mean"]) for run in runs])
     reach = "–"
     if sac_final is not None:
-        steps, curves = _common(runs, "eval_return_mean")
+        steps, curves = common_evaluations(runs, "eval_return_mean")
         trained = steps > warmup
         reached = steps_to_reach(steps[trained], interquartile_mean(curves[:, trained]), sac_final)
         reach = "not reached" if reached is None else str(reached)
@@ -186,7 +225,7 @@ def _wallclock_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
         return []
     ends = {label: float(np.mean([run["wall_time_s"][-1] for run in runs])) for label, runs in runs_by_label.items()}
     order = sorted(ends, key=ends.__getitem__)
-    lines = ["", f"Return (env steps reached) at equal wall-clock, when each label finished ({_WALL_CLOCK_NOTE}):", ""]
+    lines = ["", f"Return (env steps reached) at equal wall-clock, when each label finished ({WALL_CLOCK_NOTE}):", ""]
     lines += ["| algorithm | " + " | ".join(f"{ends[label]:.0f} s ({label})" for label in order) + " |"]
     lines += ["|---|" + "---|" * len(order)]
     for label, runs in runs_by_label.items():
@@ -251,19 +290,19 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
     for suffix, field, xlabel in (("", "step", "env steps"), ("_wallclock", "wall_time_s", "wall-clock time (s)")):
         figure, axis = plt.subplots(figsize=(6, 4))
         for label, runs in runs_by_label.items():
-            _, curves = _common(runs, "eval_return_mean")
-            _plot(axis, _common(runs, field)[1].mean(axis=0), curves, label)
-        title = env_id if not suffix else f"{env_id}\n({_WALL_CLOCK_NOTE})"
+            _, curves = common_evaluations(runs, "eval_return_mean")
+            _plot(axis, common_evaluations(runs, field)[1].mean(axis=0), curves, label, styles(list(runs_by_label))[label])
+        title = env_id if not suffix else f"{env_id}\n({WALL_CLOCK_NOTE})"
         axis.set(xlabel=xlabel, ylabel="evaluation return", title=title)
         axis.xaxis.set_major_formatter(EngFormatter(sep=""))  # 50k, 200k: long budgets' ticks stay apart
-        axis.legend()
+        axis.legend(loc="upper left", bbox_to_anchor=(1.02, 1), fontsize="small", frameon=False)  # beside the curves
         # Written whole or not at all: two commands on one folder never leave a torn file.
         write_atomically(
             out / f"curves_{env_id}{suffix}.png",
             partial(figure.savefig, format="png", bbox_inches="tight", dpi=120),
         )
         plt.close(figure)
-    return [*lines, "", f"Curves: `curves_{env_id}.png`, `curves_{env_id}_wallclock.png` ({_WALL_CLOCK_NOTE}).", ""]
+    return [*lines, "", f"Curves: `curves_{env_id}.png`, `curves_{env_id}_wallclock.png` ({WALL_CLOCK_NOTE}).", ""]
 
 
 def envs_on_record(out: Path, envs: Sequence[str], order: Sequence[str] = ()) -> list[str]:
@@ -348,12 +387,12 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
         for label, (masked, infos) in masked_found.items():
             name, observed_all, settings = fully_observed_match(label, infos, observed_runs)
             # At its own budget and at every smaller budget of the env's labels (e.g. CrossQ's 20K for the 50K runs)
-            for step in [budget for budget in budgets if budget <= _budget(masked)]:
+            for step in [budget for budget in budgets if budget <= budget_of(masked)]:
                 full = [run for run in observed_all if run["step"][-1] >= step]
-                observed = _returns_at(full, step)
+                observed = returns_at(full, step)
                 if len(full) == 0 or observed.mean() <= 0:
                     continue
-                finals = _returns_at(masked, step)
+                finals = returns_at(masked, step)
                 ratio, low, high = ratio_of_means_ci(finals, observed)
                 interval = "–" if np.isnan(low) else f"[{low:.2f}, {high:.2f}]"
                 rows.append(
@@ -382,7 +421,8 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
 
 def summarize(out: Path, envs: list[str], algos: list[str], window: int, reference: Path | None = None) -> str:
     """
-    Write ``summary.md`` and the plots of every env (see the module docstring); return the markdown.
+    Write ``summary.md`` and the plots of every env (see the module docstring), then the overview
+    (:func:`~sb3_diffrep.benchmark.report.write_overview`; a warning instead without rliable); return the markdown.
 
     :param out: Results folder
     :param envs: Gymnasium ids
@@ -403,4 +443,10 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int, referen
         lines += price_of_partial_observability(out, reference, envs, algos)
     markdown = "\n".join(lines)
     write_atomically(out / "summary.md", lambda handle: handle.write(markdown.encode()))
+    try:
+        from sb3_diffrep.benchmark.report import write_overview
+
+        write_overview(out, envs, algos)
+    except ImportError as error:
+        warnings.warn(f"overview.md and its figures not written: {error}")
     return markdown
