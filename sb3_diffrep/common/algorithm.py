@@ -36,7 +36,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
-from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
@@ -44,7 +44,7 @@ from stable_baselines3.common.vec_env import VecFrameStack, unwrap_vec_wrapper
 from torch.nn import functional as F
 
 from sb3_diffrep.common import model_sampling
-from sb3_diffrep.common.buffers import OneStepNStepReplayBuffer, sample_as
+from sb3_diffrep.common.buffers import read_one_step, sample_as
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
 from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin
 from sb3_diffrep.common.representation_learner import RepresentationLearner
@@ -321,18 +321,10 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         self.__dict__.pop("representation_lr_schedule", None)
         self._detect_frame_stack()
         super()._setup_model()
-        if type(self.replay_buffer) is NStepReplayBuffer:
-            # n_steps > 1: the critic's target takes SB3's n-step returns, the score model the one-step transitions of
-            # the same samples (the buffer stores nothing more; see sb3_diffrep.common.buffers).
-            self.replay_buffer.__class__ = OneStepNStepReplayBuffer
-        elif isinstance(self.replay_buffer, NStepReplayBuffer) and not isinstance(
-            self.replay_buffer, OneStepNStepReplayBuffer
-        ):
-            raise ValueError(
-                f"{type(self).__name__} cannot read one-step transitions from {type(self.replay_buffer).__name__}: the "
-                f"score model learns P(s_(t+1)|s, a), and an n-step buffer returns s_(t+n). Pass n_steps={self.n_steps} "
-                f"without a replay_buffer_class (the n-step returns then reach the critic only)"
-            )
+        # n_steps > 1: the critic's target takes SB3's n-step returns, the score model the one-step transitions of the
+        # same samples (the buffer stores nothing more; see sb3_diffrep.common.buffers).
+        hint = f"Pass n_steps={self.n_steps} without a replay_buffer_class (the n-step returns then reach the critic only)"
+        read_one_step(cast(ReplayBuffer, self.replay_buffer), type(self).__name__, "its replay buffer", hint)
         self.representation_learner = RepresentationLearner(
             self.representation,
             cast(RepresentationPolicyMixin, self.policy).diffusion_target,
@@ -646,7 +638,8 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         super().load_replay_buffer(path, truncate_last_traj)
         assert self.replay_buffer is not None
         try:
-            sample_as(self.replay_buffer, own, str(path) if isinstance(path, str | pathlib.Path) else "the file object")
+            source = str(path) if isinstance(path, str | pathlib.Path) else "the file object"
+            sample_as(self.replay_buffer, own, source, type(self).__name__)
         except ValueError:
             self.replay_buffer = own
             raise

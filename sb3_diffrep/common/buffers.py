@@ -23,7 +23,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-__all__ = ["NStepSamples", "OneStepNStepReplayBuffer", "one_step_transition", "sample_as"]
+__all__ = ["NStepSamples", "OneStepNStepReplayBuffer", "one_step_transition", "read_one_step", "sample_as"]
 
 
 class NStepSamples(NamedTuple):
@@ -79,30 +79,48 @@ def _settings(returns: tuple[int, float] | None) -> str:
     return "n_steps=1" if returns is None else f"n_steps={returns[0]}, gamma={returns[1]}"
 
 
-def sample_as(loaded: ReplayBuffer, own: ReplayBuffer | None, source: str) -> ReplayBuffer:
+def read_one_step(buffer: ReplayBuffer, owner: str, where: str, hint: str) -> ReplayBuffer:
+    """
+    Make the one-step transitions of a buffer readable by the score model: SB3's ``NStepReplayBuffer`` becomes a
+    :class:`OneStepNStepReplayBuffer` (it stores them: nothing changes but the class); another ``NStepReplayBuffer``
+    subclass, whose samples carry none, is refused.
+
+    :param buffer: The buffer (changed in place)
+    :param owner: The algorithm's name, for the message
+    :param where: Which buffer, for the message (``"its replay buffer"``, ``"the replay buffer of <file>"``)
+    :param hint: What to do instead, for the message
+    :return: ``buffer``
+    :raises ValueError: For another ``NStepReplayBuffer`` subclass
+    """
+    if isinstance(buffer, NStepReplayBuffer) and not isinstance(buffer, OneStepNStepReplayBuffer):
+        if type(buffer) is not NStepReplayBuffer:
+            raise ValueError(
+                f"{owner} cannot read one-step transitions from {where}: it is a {type(buffer).__name__}, whose samples "
+                f"carry none (the score model learns P(s_(t+1)|s, a); an n-step buffer returns s_(t+n)). {hint}"
+            )
+        buffer.__class__ = OneStepNStepReplayBuffer  # s_{t+1}, r_t are stored: the score model's, beside SB3's sample
+    return buffer
+
+
+def sample_as(loaded: ReplayBuffer, own: ReplayBuffer | None, source: str, owner: str) -> ReplayBuffer:
     """
     A loaded replay buffer (``load_replay_buffer``) made to sample as the model's own buffer ``own``: the score model
-    the one-step ``(s_{t+1}, r_t)``, the critic the returns of the model's ``(n, γ)``. Since the buffers of
-    :data:`CONVERTIBLE` (and SB3's ``NStepReplayBuffer``) store one-step transitions, changing the class and ``(n, γ)``
-    loses nothing: SB3's ``NStepReplayBuffer`` becomes a :class:`OneStepNStepReplayBuffer`, then a buffer whose
-    returns differ from ``own``'s takes ``own``'s (with a warning). A ``ValueError`` for what cannot be converted: another
-    ``NStepReplayBuffer`` subclass, another class whose returns differ from ``own``'s, a ``ReplayBuffer`` with
-    ``optimize_memory_usage`` (no ``NStepReplayBuffer``) for n-step returns.
+    the one-step ``(s_{t+1}, r_t)`` (:func:`read_one_step`), the critic the returns of the model's ``(n, γ)``. Since the
+    buffers of :data:`CONVERTIBLE` (and SB3's ``NStepReplayBuffer``) store one-step transitions, changing the class and
+    ``(n, γ)`` loses nothing: a buffer whose returns differ from ``own``'s takes ``own``'s (with a warning). A
+    ``ValueError`` for what cannot be converted: another ``NStepReplayBuffer`` subclass, another class whose returns
+    differ from ``own``'s, a ``ReplayBuffer`` with ``optimize_memory_usage`` (no ``NStepReplayBuffer``) for n-step
+    returns.
 
     :param loaded: The loaded buffer (changed in place)
     :param own: The model's buffer before loading (``None``: only the one-step transitions are made readable)
     :param source: The file it was loaded from, for messages
+    :param owner: The algorithm's name, for messages
     :return: ``loaded``
     """
     name = type(loaded).__name__
-    if isinstance(loaded, NStepReplayBuffer) and not isinstance(loaded, OneStepNStepReplayBuffer):
-        if type(loaded) is not NStepReplayBuffer:
-            raise ValueError(
-                f"The replay buffer of {source} is a {name}, whose samples carry no one-step "
-                f"transitions: the score model learns P(s_(t+1)|s, a). Save SB3's NStepReplayBuffer or a "
-                f"{OneStepNStepReplayBuffer.__name__} instead"
-            )
-        loaded.__class__ = OneStepNStepReplayBuffer  # s_{t+1}, r_t are stored: the score model's, beside SB3's sample
+    hint = f"Save SB3's NStepReplayBuffer or a {OneStepNStepReplayBuffer.__name__} instead"
+    read_one_step(loaded, owner, f"the replay buffer of {source}", hint)
     if own is None:
         return loaded
     found, wanted = _returns(loaded), _returns(own)
