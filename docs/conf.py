@@ -25,12 +25,14 @@ extensions = [
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
-# The benchmark results (CSV, JSON, the generated summaries) are data, not pages; the README links into the site.
-exclude_patterns = ["_build", "results/**", "**/summary.md"]
+# The benchmark results (docs/results/<campaign>/: CSV, JSON, the generated summaries and figures) are data, not
+# pages: the results pages (docs/results/*.md) include their generated tables and show their figures.
+exclude_patterns = ["_build", "results/*/**"]
 
 html_theme = "sphinx_rtd_theme"
 html_title = f"sb3-diffrep {release}"
-html_static_path: list[str] = []
+html_static_path = ["_static"]
+html_css_files = ["custom.css"]  # wrapped table cells and a wider content area (the results pages)
 
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"

@@ -44,7 +44,7 @@ def test_benchmark_end_to_end(tmp_path, capsys):
             assert list(table["step"]) == [100, 200]
             assert np.all(table["env_steps_per_s"] > 0) and np.all(table["peak_memory_mb"] > 0)
             assert (runs[algo] / f"seed{seed}.done").exists()
-    assert (tmp_path / "curves_Pendulum-v1.png").stat().st_size > 0
+    assert (tmp_path / "curves.png").stat().st_size > 0  # the overview's figures ([results], installed with [tests])
     summary = (tmp_path / "summary.md").read_text()
     assert "| diffrep_sac | 3 |" in summary and "| sac | 3 |" in summary and "[" in summary
     # a second call skips finished runs; an interrupted one (no .done marker) is run again
@@ -167,7 +167,7 @@ def test_seed_option_runs_exactly_those_seeds_and_summarize_rebuilds_the_summary
     columns = ["step", "eval_return_mean", "eval_return_std"]
     tables = [np.genfromtxt(runs[name] / "seed1.csv", delimiter=",", names=True)[columns] for name in ("full", "split")]
     assert tables[0].tolist() == tables[1].tolist()
-    summary, curves = tmp_path / "full" / "summary.md", tmp_path / "full" / "curves_Pendulum-v1.png"
+    summary, curves = tmp_path / "full" / "summary.md", tmp_path / "full" / "curves.png"
     before = summary.read_text()
     summary.unlink()
     curves.unlink()

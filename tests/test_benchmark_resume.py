@@ -428,3 +428,22 @@ def test_migration_files_runs_of_older_digests_under_todays(tmp_path):
     assert json.loads(moved["seed0.json"]) == json.loads(today["seed0.json"])
     migrate_results_layout.main([str(tmp_path)])  # nothing left to move
     assert {path.name: path.read_bytes() for path in spec.csv_path.parent.iterdir()} == moved
+
+
+def test_a_run_closes_its_envs_however_it_ends(tmp_path, monkeypatch):
+    from sb3_diffrep.benchmark.spec import PreparedRun
+
+    made, closed, close, prepare = [], [], PreparedRun.close, resume_module.prepare_run
+    monkeypatch.setattr(PreparedRun, "close", lambda self: (closed.append(self), close(self)))
+    monkeypatch.setattr(resume_module, "prepare_run", lambda *args: made.append(prepare(*args)) or made[-1])
+    label = Label("sac", overrides=dict(policy_kwargs=dict(net_arch=[16]), batch_size=32))
+    run_one(make_spec(label, tmp_path, steps=100))  # finished: one command runs many runs in one process
+    assert made and all(any(run is other for other in closed) for run in made)
+
+    def unreadable(folder):
+        raise OSError(f"{folder}: disk error")
+
+    monkeypatch.setattr(resume_module, "latest_run_checkpoint", unreadable)  # a run that fails once its envs exist
+    with pytest.raises(OSError, match="disk error"):
+        run_one(make_spec(label, tmp_path / "b"))
+    assert len(made) == 2 and any(run is made[1] for run in closed)

@@ -198,8 +198,7 @@ def test_summary_area_steps_to_sac_final_and_wall_clock_curves(tmp_path):
     assert wall["sac"] == ["30.0 (3000)", "–", "–"]
     assert wall["fast"] == [f"{np.mean([20.5, 22.5, 25.0]):.1f} (1500)", f"{np.mean([40.0, 50.0, 35.0]):.1f} (3000)", "–"]
     assert wall["slow"] == ["0.0 (1000)", "5.0 (2000)", "10.0 (3000)"]
-    for name in ("curves_Pendulum-v1.png", "curves_Pendulum-v1_wallclock.png"):
-        assert (tmp_path / name).stat().st_size > 0
+    assert (tmp_path / "curves.png").stat().st_size > 0  # the overview's (curves_wallclock.png: where budgets differ)
 
 
 def test_steps_to_sac_final_ignores_the_warm_up(tmp_path):

@@ -69,3 +69,43 @@ def test_the_docs_examples_run(where, code, tmp_path, monkeypatch):
     monkeypatch.setattr(OffPolicyAlgorithm, "learn", short_learn)
     monkeypatch.chdir(tmp_path)
     exec(compile(code, where, "exec"), {"__name__": "__docs_example__"})
+
+
+RESULTS = DOCS / "results"
+#: A number of a results page's prose: a decimal, or an integer of 3 digits or more that is not a budget such as 200K.
+NUMBER = re.compile(r"(?<![\w.])-?\d+\.\d+(?![\w.])|(?<![\w.-])\d{3,}(?![\w.])")
+
+
+def _prose(text: str) -> list[str]:
+    """The lines of a markdown page outside code blocks and directives, tables, figures, headings, HTML and blanks."""
+    lines, fenced = [], False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+            continue
+        if not fenced and line.strip() and not line.startswith(("|", "![", "#", "<")):
+            lines.append(line)
+    return lines
+
+
+def test_the_results_pages_are_short_and_every_number_comes_from_the_runs():
+    pages = {page.stem: page.read_text() for page in sorted(RESULTS.glob("*.md"))}
+    assert {"index", "standard", "pomdp", "paper_budget", "quick", "goal"} <= set(pages)
+    assert len(pages["index"].splitlines()) <= 150
+    assert sum(len(_prose(text)) for text in pages.values()) <= 180
+    for name, text in pages.items():
+        generated = ""
+        for target, options in re.findall(r"```\{include\} (\S+)\n((?::.*\n)*)", text):
+            content = (RESULTS / target).read_text()
+            assert content.startswith("<!-- Written by python -m sb3_diffrep.benchmark") or target.endswith("summary.md")
+            for marker in re.findall(r':(?:start-after|end-before): "?([^"\n]+?)"?\n', options):
+                assert marker in content, f"{name}.md includes {target} from {marker!r}, which it does not have"
+            generated += content
+        for image in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text):
+            assert (RESULTS / image).exists(), f"{name}.md shows {image}, which is not there"
+        if "## Reading" in text:
+            reading = text.split("## Reading", 1)[1].split("<details>", 1)[0].split("\n#", 1)[0]
+            assert len(_prose(reading)) <= 30, f"{name}.md: its reading is longer than 30 lines"
+        for line in _prose(text):  # numbers typed in the prose must be those of the generated tables it includes
+            for number in NUMBER.findall(re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)", "", line)):
+                assert number in generated, f"{name}.md: {number} ({line.strip()!r}) is in none of its generated tables"

@@ -62,7 +62,7 @@ def test_overview_figures_and_tables_from_the_runs(results):
     envs = ["Hopper-v5", "Pendulum-v1", "InvertedPendulum-v5"]
     markdown = report.write_overview(results, envs, ["diffrep_sac", "sac", "crossq"])
     assert (results / "overview.md").read_text() == markdown
-    for name in ("overview.png", "curves.png", "curves_variants.png", "curves_wallclock.png"):
+    for name in ("overview.png", "overview_variants.png", "curves.png", "curves_variants.png", "curves_wallclock.png"):
         assert (results / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"`{name}`" in markdown
         height, width, _ = image.imread(results / name).shape
         assert height > 200 and width > 200
@@ -101,6 +101,37 @@ def test_overview_figures_and_tables_from_the_runs(results):
     assert finals["diffrep_sac"] == ["450.0 ± 40.8 (3000)", "-200.0 ± 40.8 (2000)", "901.0 ± 0.8 (2000)"]
     speeds = table(markdown, "Env steps/s relative to SAC's")
     assert speeds["diffrep_sac"] == ["0.40", "0.50", "–"] and speeds["crossq"] == ["0.10", "–", "–"]
+    seeds = table(markdown, "Final return of each seed")
+    assert seeds["diffrep_sac"] == ["400, 450, 500", "-150, -200, -250", "900, 901, 902"]
+    # The headline, for pages to include alone: the algorithms' own labels (not SAC, not the variant), per comparison.
+    headline = markdown.split("<!-- headline -->\n")[1].split("<!-- /headline -->")[0]
+    rows = [line.strip("| ").split(" | ") for line in headline.splitlines()[2:]]
+    assert [row[:3] for row in rows] == [
+        ["diffrep_sac", "SAC's budget", "2 of 2"], ["diffrep_sac", "2k", "1 of 1"], ["crossq", "2k", "1 of 1"]
+    ]  # fmt: skip
+    assert rows[0][3:5] == row[2:4]  # all tasks and P(> SAC), as in the table at SAC's budget
+    # ahead on Hopper (intervals [1.21, 1.52] and [0.91, 1.09] apart), level on Pendulum ([1.00, 1.13], [0.93, 1.07])
+    assert rows[0][5] == "1 / 1 / 0" and rows[2][5] == "1 / 0 / 0"  # crossq: ahead of SAC's 200-240 at 2000 steps
+    assert rows[0][6].startswith("0.45 [") and rows[2][6].startswith("0.10")  # pooled IQM of the seeds' speed ratios
+    assert rows[2][3] == shorter["crossq"][1] and rows[1][6] == "–"  # diffrep_sac's speed: at its own budget only
+    definitions = markdown.split("<!-- definitions -->\n")[1].split("<!-- /definitions -->")[0]
+    assert "**Normalised score**" in definitions and "| task |" not in definitions
+
+
+def test_a_profile_reads_every_label_at_its_read_at_steps(tmp_path):
+    for seed in range(3):  # one budget: without read_at, a single comparison at 3000 env steps
+        write_run(tmp_path, "Hopper-v5", "sac", seed, [1000, 2000, 3000], [50.0, 200.0 + seed, SAC_HOPPER[seed]], 100)
+        write_run(tmp_path, "Hopper-v5", "diffrep_sac", seed, [1000, 2000, 3000], [50.0, 300.0, DIFFREP_HOPPER[seed]], 40)
+    plain = report.write_overview(tmp_path, ["Hopper-v5"])
+    assert "Normalised score at 2000 env steps:" not in plain
+    markdown = report.write_overview(tmp_path, ["Hopper-v5"], read_at=[2000])
+    assert table(markdown, "Normalised score at 2000 env steps:")["diffrep_sac"][0] == f"{300 / 330:.2f}" + " [0.91, 0.91]"
+    summary = summarize(tmp_path, ["Hopper-v5"], ["diffrep_sac", "sac"], window=2000, read_at=[2000])
+    at_steps = table(summary, "Return at equal env steps")
+    assert at_steps["sac"] == ["201.0 [200.0, 202.0]", "330.0 [300.0, 360.0]"]
+    windowed = table(summary, "Return, mean ± std over seeds / the last-window mean")
+    # at 2000: the evaluations in (0, 2000]; at 3000 (the budget): those in (1000, 3000]
+    assert windowed["diffrep_sac"] == ["300.0 ± 0.0 / 175.0 ± 0.0", f"450.0 ± {np.std(DIFFREP_HOPPER):.1f} / 375.0 ± 20.4"]
 
 
 def test_summarize_writes_the_overview_or_warns_without_rliable(tmp_path, monkeypatch):
@@ -108,7 +139,7 @@ def test_summarize_writes_the_overview_or_warns_without_rliable(tmp_path, monkey
     calls = []
     monkeypatch.setattr(report, "write_overview", lambda *args: calls.append(args))
     summarize(tmp_path, ["Pendulum-v1"], ["sac"], window=1000)
-    assert calls == [(tmp_path, ["Pendulum-v1"], ["sac"])]
+    assert calls == [(tmp_path, ["Pendulum-v1"], ["sac"], ())]
     monkeypatch.undo()
     monkeypatch.setitem(sys.modules, "rliable", None)  # the real overview, without rliable
     with pytest.warns(UserWarning, match=r"overview.md and its figures not written.*sb3-diffrep\[results\]"):

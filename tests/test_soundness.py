@@ -321,7 +321,7 @@ def test_spectral2025_variant_matches_its_reference_code():
 
 
 def test_shipped_mujoco_entries_take_the_zoo_sac_loop():
-    # since 0.2.0 the MuJoCo entries' SAC loop is rl_zoo3's SAC entry's (docs/benchmarks.md, "The SAC loop"), not the
+    # since 0.2.0 the MuJoCo entries' SAC loop is rl_zoo3's SAC entry's (docs/results/standard.md), not the
     # 2024 reference code's (REFERENCE_SAC_KWARGS["neurips2024"], kept for the paper profile)
     entries = yaml.safe_load((Path(__file__).parents[1] / "sb3_diffrep" / "zoo_hyperparams" / "diffrep_sac.yml").read_text())
     defaults = inspect.signature(SAC.__init__).parameters

@@ -227,7 +227,7 @@ def test_yaml_entries_construct(tmp_path):
         if env_id in mujoco_v5:
             assert model.variant is None and model.learning_starts == 10000 and model.ent_coef == "auto", env_id
             assert model.policy.score_model == "energy" and model.target_update_interval == 1, env_id
-            # [bench]: the critic trains ψ on the tasks where it was measured without a loss (docs/benchmarks.md)
+            # [bench]: the critic trains ψ on the tasks where it was measured without a loss (docs/results/standard.md)
             measured = env_id in ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5", "Reacher-v5")
             assert model.critic_trains_psi == model.policy.critic_trains_psi == measured, env_id
         if "MaskedVel" in env_id:

@@ -195,7 +195,7 @@ def main(argv: list[str] | None = None) -> None:
         envs = [env for env in envs_on_record(out, [], list(profile.envs)) if not args.envs or env in args.envs]
         if not envs:
             parser.error(f"--summarize: no runs under {out / 'runs'}")
-        summarize(out, envs, first, window, args.reference)
+        summarize(out, envs, first, window, args.reference, profile.read_at)
         print(f"wrote {out / 'summary.md'}, overview.md and the curves of {len(envs)} env(s) from the runs on disk")
         return
     if not (args.envs or profile.envs):
@@ -205,6 +205,8 @@ def main(argv: list[str] | None = None) -> None:
     problems = run_all(specs, make_executor(args, parser))
     # Every env and label on record in the folder, the profile's in its order: a command on a subset keeps the rest.
     envs = envs_on_record(out, [spec.env_id for spec in specs], list(profile.envs))
-    print(summarize(out, envs, list(dict.fromkeys([*(profile.labels or {}), *labels])), window, args.reference))
+    print(
+        summarize(out, envs, list(dict.fromkeys([*(profile.labels or {}), *labels])), window, args.reference, profile.read_at)
+    )
     if problems:
         raise SystemExit(f"{len(problems)} run(s) did not finish:\n" + "\n".join(problems))

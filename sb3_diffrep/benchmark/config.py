@@ -19,6 +19,7 @@ import functools
 import os
 import re
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -52,9 +53,10 @@ def _earlier_versions(env_id: str, keys: list[str]) -> list[str]:
 
 def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
     """
-    The hyperparameters an algorithm takes for a task: our shipped YAML for ``diffrep_sac`` and ``diffrep_crossq``,
-    rl_zoo3's YAML for the others; the task's own entry, else the entry of the newest earlier version of the task (the
-    zoo ships ``-v4`` MuJoCo and ``-v1`` Fetch keys only), else ``default``. A ``-MaskedVel-v5`` POMDP takes its task's entry.
+    The hyperparameters an algorithm takes for a task: our shipped YAML for the Diff-SR algorithms (``diffrep_sac``,
+    ``diffrep_crossq``, ``diffrep_td3``), rl_zoo3's YAML for the others; the task's own entry, else the entry of the
+    newest earlier version of the task (the zoo ships ``-v4`` MuJoCo and ``-v1`` Fetch keys only), else ``default``. A
+    ``-MaskedVel-v5`` POMDP takes its task's entry.
 
     :param algo: Algorithm name
     :param env_id: Gymnasium id
@@ -121,13 +123,14 @@ class EpisodeEndCheck(gym.Wrapper):
     episode that a wrapper ends (a shorter ``TimeLimit``) is never counted, so an evaluation would never end. Such an
     episode end raises a ``ValueError`` that says so, at the first one.
 
-    :param env: The env with the entry's wrappers
+    :param env: The env below the entry's wrappers
+    :param wrapper: The zoo's ``env_wrapper`` function, applied to ``env`` first
     :param env_id: Gymnasium id (for the message)
     :param wrappers: The entry's ``env_wrapper`` (for the message)
     """
 
-    def __init__(self, env: gym.Env, env_id: str, wrappers: Any) -> None:
-        super().__init__(env)
+    def __init__(self, env: gym.Env, wrapper: Callable[[gym.Env], gym.Env], env_id: str, wrappers: Any) -> None:
+        super().__init__(wrapper(env))
         self.env_id, self.wrappers = env_id, repr(wrappers)
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
@@ -141,11 +144,6 @@ class EpisodeEndCheck(gym.Wrapper):
                 "end the episode"
             )
         return observation, reward, terminated, truncated, info
-
-
-def _wrap_and_check(env: gym.Env, wrapper: Any, env_id: str, wrappers: Any) -> gym.Env:
-    """The zoo's ``env_wrapper`` function, then :class:`EpisodeEndCheck`."""
-    return EpisodeEndCheck(wrapper(env), env_id, wrappers)
 
 
 class ZooEntry(DiffRepExperimentManager):
@@ -177,7 +175,7 @@ class ZooEntry(DiffRepExperimentManager):
         hyperparams, self.env_wrapper, self.callbacks, self.vec_env_wrapper = self._preprocess_hyperparams(entry)
         if self.env_wrapper is not None:
             self.env_wrapper = functools.partial(
-                _wrap_and_check, wrapper=self.env_wrapper, env_id=env_id, wrappers=self.wrapper_settings["env_wrapper"]
+                EpisodeEndCheck, wrapper=self.env_wrapper, env_id=env_id, wrappers=self.wrapper_settings["env_wrapper"]
             )
         if self.n_envs != 1:
             warnings.warn(f"{algo} on {env_id}: the entry's n_envs={self.n_envs} is not used (one training env)")

@@ -1,13 +1,7 @@
 """
-Where the runs of a campaign run: an :class:`Executor` takes run specs and yields each one's outcome as it ends
-(:func:`run_all` reports them).
-
-- :class:`InProcessExecutor`: one after the other in this process (``--jobs 1``, the default).
-- :class:`ProcessPoolExecutor`: the standard library's process pool, ``--jobs N`` runs at a time, one fresh spawned
-  process per run; the runs of a worker that died are retried in a new pool, from their last checkpoint.
-- :class:`DaskExecutor`: dask.distributed (``--executor dask``), a ``LocalCluster`` on 127.0.0.1 or the running
-  cluster at ``--scheduler``; dask's scheduler reschedules a run lost with its worker (up to
-  ``distributed.scheduler.allowed-failures`` times), which resumes from its checkpoint (on a path every worker sees).
+Where the runs of a campaign run: an :class:`Executor` (:class:`InProcessExecutor`, ``--jobs 1``, the default;
+:class:`ProcessPoolExecutor`, ``--jobs N``; :class:`DaskExecutor`, ``--executor dask``) takes run specs and yields
+each one's outcome as it ends (:func:`run_all` reports them).
 
 An outcome: ``("done", seconds)``, ``("stopped", text)`` (a callback stopped it short of its budget),
 ``("finished", text)`` (by another process meanwhile), ``("locked", text)`` (being run by another process) or
@@ -102,7 +96,8 @@ def _init_pool_worker(parent: int) -> None:
 
 class ProcessPoolExecutor:
     """
-    The standard library's ``ProcessPoolExecutor``: ``jobs`` runs at a time, one spawned process per run.
+    The standard library's ``ProcessPoolExecutor``: ``jobs`` runs at a time, one fresh spawned process per run; the
+    runs of a worker that died are retried in a new pool, from their last checkpoint.
 
     :param jobs: Runs at a time
     :param threads: torch threads of each run
@@ -145,12 +140,10 @@ class ProcessPoolExecutor:
             while waiting:
                 done, waiting = concurrent.futures.wait(waiting, timeout=1.0, return_when=concurrent.futures.FIRST_COMPLETED)
                 for future in done:
-                    try:
-                        outcome = future.result()
-                    except BrokenProcessPool:  # a worker died: every run still in the pool is lost with it
+                    if isinstance(future.exception(), BrokenProcessPool):  # a worker died: every run in the pool is lost
                         broken.append(futures[future])
-                        continue
-                    yield specs[futures[future]], outcome
+                    else:
+                        yield specs[futures[future]], future.result()
             finished = True
         finally:
             if finished:
@@ -175,7 +168,8 @@ class ProcessPoolExecutor:
 class DaskExecutor:
     """
     dask.distributed: a ``LocalCluster`` of ``jobs`` single-threaded workers on 127.0.0.1, or the cluster at
-    ``scheduler``. Needs the ``[cluster]`` extra (``pip install sb3-diffrep[cluster]``).
+    ``scheduler``, whose scheduler reschedules a run lost with its worker (up to ``distributed.scheduler.allowed-failures``
+    times): it resumes from its checkpoint (on a path every worker sees). Needs the ``[cluster]`` extra.
 
     :param jobs: Workers of the ``LocalCluster`` (ignored with ``scheduler``)
     :param threads: torch threads of each run
@@ -186,36 +180,25 @@ class DaskExecutor:
     def __init__(self, jobs: int, threads: int = 1, scheduler: str | None = None) -> None:
         self.jobs, self.threads, self.scheduler = jobs, threads, scheduler
 
-    def connect(self) -> tuple[Any, Any]:
-        """
-        :return: ``(client, cluster)``: a ``distributed.Client`` and the ``LocalCluster`` it started (``None`` with a
-            ``scheduler``)
-        """
+    def map(self, specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]:
         try:
-            from distributed import Client, LocalCluster
+            from distributed import Client, LocalCluster, as_completed
         except ImportError as error:
             raise ImportError("--executor dask needs dask.distributed: pip install 'sb3-diffrep[cluster]'") from error
-        if self.scheduler is not None:
-            if os.path.exists(self.scheduler):
-                return Client(scheduler_file=self.scheduler), None
-            return Client(self.scheduler), None
-        cluster = LocalCluster(
-            n_workers=self.jobs, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
-        )
-        return Client(cluster), cluster
-
-    def map(self, specs: list[RunSpec]) -> Iterator[tuple[RunSpec, Outcome]]:
-        from distributed import as_completed
-
-        client, cluster = self.connect()
+        cluster = None  # the LocalCluster started here, if any
+        if self.scheduler is None:
+            cluster = LocalCluster(
+                n_workers=self.jobs, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+            )
+            client = Client(cluster)
+        else:
+            client = Client(scheduler_file=self.scheduler) if os.path.exists(self.scheduler) else Client(self.scheduler)
         # Keys unique to this command: a scheduler merges tasks of equal keys (two campaigns sharing a cluster).
         campaign = uuid.uuid4().hex[:12]
         try:
+            keys = [f"run-{campaign}-{i}-{spec.env_id}-{spec.name}-{spec.seed}" for i, spec in enumerate(specs)]
             futures = {
-                client.submit(
-                    execute, spec, self.threads, key=f"run-{campaign}-{i}-{spec.env_id}-{spec.name}-{spec.seed}"
-                ): spec
-                for i, spec in enumerate(specs)
+                client.submit(execute, spec, self.threads, key=key): spec for spec, key in zip(specs, keys, strict=True)
             }
             for future in as_completed(futures):
                 spec = futures[future]

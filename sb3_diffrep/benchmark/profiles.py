@@ -75,6 +75,8 @@ class Profile:
         these budgets; labels not listed run on every env with its ``envs`` budget
     :param algo_overrides: Algorithm → constructor arguments over its entry, for the labels made from ``algos``
         (``--diffrep-kwargs``/``--baseline-kwargs`` go over them)
+    :param read_at: Env steps at which the summary and the overview also read every label, besides the budgets (e.g.
+        the paper's 50K and 100K of a 200K campaign); not part of any run's settings
     """
 
     envs: dict[str, int]
@@ -86,6 +88,7 @@ class Profile:
     labels: dict[str, Label] | None = None
     budgets: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
     algo_overrides: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    read_at: tuple[int, ...] = ()
 
     def budget(self, label: str, env_id: str) -> int | None:
         """:return: The env steps of ``label`` on ``env_id`` (an env of the profile), ``None`` if it does not run there"""
@@ -191,8 +194,12 @@ def load_profiles(path: Path = PROFILES_PATH) -> dict[str, Profile]:
         if not isinstance(definition, dict) or not isinstance(definition.get("envs"), dict):
             raise ValueError(f"{where}: a profile is a mapping with envs ({{env id: env steps}}), got {definition!r}")
         definition = dict(definition)
-        for key, kind in (("labels", dict), ("budgets", dict), ("algos", list), ("algo_overrides", dict)):
+        for key, kind in (("labels", dict), ("budgets", dict), ("algos", list), ("algo_overrides", dict), ("read_at", list)):
             _check_type(definition, key, kind, where)
+        if not all(isinstance(step, int) and step > 0 for step in definition.get("read_at", [])):
+            raise ValueError(
+                f"{where}: read_at must be a list of env steps (positive integers), got {definition['read_at']!r}"
+            )
         labels = definition.pop("labels", None)
         if labels is not None:
             labels = {label: _label(value, f"{where}, label {label!r}") for label, value in labels.items()}
@@ -200,8 +207,9 @@ def load_profiles(path: Path = PROFILES_PATH) -> dict[str, Profile]:
             label: budget if isinstance(budget, dict) else dict.fromkeys(definition["envs"], budget)
             for label, budget in definition.pop("budgets", {}).items()
         }
-        if "algos" in definition:
-            definition["algos"] = tuple(definition["algos"])
+        for key in ("algos", "read_at"):
+            if key in definition:
+                definition[key] = tuple(definition[key])
         try:
             profiles[name] = Profile(**definition, labels=labels, budgets=budgets)
         except TypeError as error:

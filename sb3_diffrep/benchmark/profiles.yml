@@ -4,7 +4,8 @@
 # A profile: envs (Gymnasium id: env steps per run), seeds (0 .. K-1), eval_freq, eval_episodes, window (env steps of
 # the paper's last-window statistic), and either labels (run label: what it trains) or algos (one label per algorithm,
 # with the algo_overrides over its entry). budgets: run label: env steps on every env of the profile, or
-# {env id: env steps} for some envs only.
+# {env id: env steps} for some envs only. read_at: env steps at which the summary also reads every label (not a run
+# setting: no run's digest depends on it).
 #
 # A label (sb3_diffrep.benchmark.profiles.Label): algo (its zoo YAML: our shipped one for the Diff-SR algorithms,
 # rl_zoo3's otherwise; and its class), entry (a named entry function instead of the YAML: sac_loop, ppo_lstm),
@@ -24,7 +25,7 @@ quick:  # sized for a 2-core CPU (about an hour for diffrep_sac and sac; tqc/cro
   algos: [diffrep_sac, sac]
 
 # State-based POMDPs (#25): velocities hidden, the last 3 observations stacked (zoo_hyperparams, *-MaskedVel-v5), against
-# SAC, CrossQ and RecurrentPPO; the standard profile's protocol (docs/benchmarks.md, "POMDP profile").
+# SAC, CrossQ and RecurrentPPO; the standard profile's protocol (docs/results/pomdp.md).
 pomdp:
   envs: {HalfCheetah-MaskedVel-v5: 50000, Hopper-MaskedVel-v5: 50000, Walker2d-MaskedVel-v5: 50000, Ant-MaskedVel-v5: 50000}
   seeds: 3
@@ -84,7 +85,7 @@ paper:
       {learning_starts: 25000, ent_coef: auto_0.1, target_update_interval: 2, batch_size: 256, critic_trains_psi: false}
 
 # The MuJoCo suite against SAC (zoo entry; both algorithms also with the 2024 reference loop), CrossQ and TD3
-# (docs/benchmarks.md, "Standard profile"); CrossQ's and TD3's families at 20K (CrossQ's cost on a CPU).
+# (docs/results/standard.md); CrossQ's and TD3's families at 20K (CrossQ's cost on a CPU).
 standard:
   envs: {HalfCheetah-v5: 50000, Hopper-v5: 50000, Walker2d-v5: 50000, Ant-v5: 50000}
   seeds: 3
@@ -163,6 +164,7 @@ paper_budget:
   eval_freq: 5000
   eval_episodes: 10
   window: 10000
+  read_at: [50000, 100000]  # the 200K runs read at the budgets of the earlier campaigns and CrossQ's
   labels:
     diffrep_sac_critic_psi:
       algo: diffrep_sac

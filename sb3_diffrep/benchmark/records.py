@@ -50,7 +50,7 @@ class EvalRecorder(BaseCallback):
     :param eval_env: The evaluation env
     :param eval_freq: Env steps between evaluations
     :param n_episodes: Episodes per evaluation
-    :param csv_path: The CSV (rewritten from the rows so far when training starts, then one row per evaluation)
+    :param csv_path: The CSV (rewritten from the rows so far when training starts, then one row appended per evaluation)
     :param final_step: The run's last env step, always evaluated
     :param state: A :meth:`state_dict` to continue from (a resumed run; ``None``: a new run)
     """
@@ -66,8 +66,6 @@ class EvalRecorder(BaseCallback):
         self.train_time: float = state["train_time"]
         self._last = time.perf_counter()
         self._start = self._last - state["wall_time"]
-        self._handle: Any = None
-        self._writer: Any = None
 
     def state_dict(self) -> dict[str, Any]:
         """:return: The rows so far and the time counters (call while :meth:`paused`)"""
@@ -85,21 +83,13 @@ class EvalRecorder(BaseCallback):
         finally:
             self._last = time.perf_counter()
 
+    def _write(self, mode: str, rows: list[list[Any]]) -> None:
+        with self.csv_path.open(mode, newline="") as handle:
+            csv.writer(handle).writerows(rows)
+
     def _on_training_start(self) -> None:
         self.csv_path.parent.mkdir(parents=True, exist_ok=True)
-        self._handle = self.csv_path.open("w", newline="")
-        self._writer = csv.writer(self._handle)
-        self._writer.writerows([CSV_FIELDS, *self.rows])
-        self._handle.flush()
-
-    def close(self) -> None:
-        """Close the CSV."""
-        if self._handle is not None:
-            self._handle.close()
-            self._handle = None
-
-    def _on_training_end(self) -> None:
-        self.close()
+        self._write("w", [CSV_FIELDS, *self.rows])
 
     def evaluate(self) -> tuple[list[float], float]:
         """:return: The episode returns and the success rate of one deterministic evaluation"""
@@ -135,8 +125,7 @@ class EvalRecorder(BaseCallback):
         row = [self.num_timesteps, float(np.mean(returns)), float(np.std(returns)), round(wall_time, 2)]
         row += [round(self.num_timesteps / max(self.train_time, 1e-9), 2), round(peak, 1), success_rate]
         self.rows.append(row)
-        self._writer.writerow(row)
-        self._handle.flush()
+        self._write("a", [row])
         return True
 
 
@@ -205,11 +194,6 @@ class RunRecord:
         previous = read_record(path) if path.exists() else {"sessions": list(sessions or [])}
         self.data: dict[str, Any] = {**record, "sessions": previous.get("sessions", []), "finished": False}
 
-    @property
-    def sessions(self) -> list[dict[str, Any]]:
-        """The sessions recorded so far (saved with each run checkpoint)."""
-        return self.data["sessions"]
-
     def start(self, step: int) -> None:
         """Record a session starting at env step ``step`` (0, or the checkpoint it resumes from)."""
         session = {"from_step": step, **git_commit(), "torch_threads": th.get_num_threads(), "versions": versions()}
@@ -262,15 +246,12 @@ def load_results(out: Path, env_ids: list[str] | None = None) -> pd.DataFrame:
     import pandas as pd  # the [zoo] extra (the benchmark's plots need it too)
 
     frames = []
-    for env_folder in sorted(path for path in (out / "runs").glob("*") if path.is_dir()):
-        if env_ids is not None and env_folder.name not in env_ids:
-            continue
-        for folder in sorted(path for path in env_folder.iterdir() if path.is_dir()):
-            label, _, digest = folder.name.partition("@")  # a folder of 0.2's layout: its label, no digest
-            for csv_path in sorted(folder.glob("seed*.csv"), key=seed_order):
-                if csv_path.with_suffix(".done").exists():
-                    frame = pd.read_csv(csv_path)
-                    seed = int(csv_path.stem.removeprefix("seed"))
-                    frames.append(frame.assign(env=env_folder.name, label=label, digest=digest, folder=folder.name, seed=seed))
+    marks = (out / "runs").glob("*/*/seed*.done")
+    for mark in sorted(marks, key=lambda mark: (mark.parent.parent.name, mark.parent.name, seed_order(mark))):
+        env_id, folder, csv_path = mark.parent.parent.name, mark.parent.name, mark.with_suffix(".csv")
+        if (env_ids is None or env_id in env_ids) and csv_path.exists():
+            label, _, digest = folder.partition("@")  # a folder of 0.2's layout: its label, no digest
+            seed = int(mark.stem.removeprefix("seed"))
+            frames.append(pd.read_csv(csv_path).assign(env=env_id, label=label, digest=digest, folder=folder, seed=seed))
     columns = [*CSV_FIELDS, "env", "label", "digest", "folder", "seed"]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)

@@ -1,10 +1,12 @@
 """
 The overview of a results folder, from the runs on disk alone (:func:`write_overview`, called by
-:func:`~sb3_diffrep.benchmark.summary.summarize`): ``overview.png`` (each label's normalised score per task at equal
-env steps, point and 95% interval, their IQM over tasks and seeds, env steps/s relative to SAC), ``curves.png`` (the
+:func:`~sb3_diffrep.benchmark.summary.summarize`): ``overview.png`` (each algorithm's own label's normalised score
+per task at equal env steps, point and 95% interval, their IQM over tasks and seeds, env steps/s relative to SAC;
+``overview_variants.png``: every label), ``curves.png`` (the
 tasks' learning curves of the algorithms' own labels, budgets marked; ``curves_variants.png``: every label),
 ``curves_wallclock.png`` (against wall-clock time, where a task's budgets differ or a CrossQ label is there) and
-``overview.md`` (the figure's numbers, final returns, env steps/s relative to SAC, and the references). Statistics and
+``overview.md`` (a headline table, the figure's numbers, final returns, each seed's, env steps/s relative to SAC, and
+the references). Statistics and
 figures are rliable's (the ``[results]`` extra): its stratified bootstrap over seeds, IQM, probability of improvement,
 interval plot and sample-efficiency curves. A label has its algorithm's colour and marker in every figure
 (:func:`~sb3_diffrep.benchmark.summary.styles`).
@@ -12,7 +14,8 @@ interval plot and sample-efficiency curves. A label has its algorithm's colour a
 The normalised score of a return ``R`` on a task is ``(R - Z) / (R_SAC - Z)``: ``R_SAC`` is the mean return of SAC's
 runs (its folder of most seeds) at SAC's budget; ``Z`` is 0, or the untrained policy's return where that is lower
 (rewards that are costs), the untrained policy's return being that of SAC's first evaluation. Every label is read at
-the same env steps, SAC included: SAC's budget, and each shorter budget of a label on the task. A task without SAC's
+the same env steps, SAC included: SAC's budget, each shorter budget of a label on the task and each ``read_at`` step
+of the profile. A task without SAC's
 runs, or where ``R_SAC - Z`` is under :data:`NEAR_ZERO` of the best label's ``R - Z``, has no score.
 """
 
@@ -159,8 +162,11 @@ class Group:
         self.rows[name] = estimates, float(np.mean(improvement)) if full else np.nan
 
 
-def groups(runs: _RUNS, refs: dict[str, Reference]) -> list[Group]:
-    """:return: The comparisons: at SAC's budget, then at each shorter budget of a label (tasks with a reference)"""
+def groups(runs: _RUNS, refs: dict[str, Reference], read_at: Sequence[int] = ()) -> list[Group]:
+    """
+    :return: The comparisons: at SAC's budget, then at each shorter budget of a label and each of the ``read_at`` env
+        steps short of SAC's budget (tasks with a reference)
+    """
     usable = {env: ref for env, ref in refs.items() if not ref.note}
     budgets = sorted({ref.budget for ref in usable.values()})
     if not usable:
@@ -170,6 +176,7 @@ def groups(runs: _RUNS, refs: dict[str, Reference]) -> list[Group]:
         Group(f"at SAC's budget ({' / '.join(map(str, budgets))} env steps)", short, {e: r.budget for e, r in usable.items()})
     ]
     shorter = {budget_of(own) for env, ref in usable.items() for own in runs[env].values() if budget_of(own) < ref.budget}
+    shorter |= {step for step in read_at if step < max(budgets)}
     for step in sorted(shorter, reverse=True):
         found.append(
             Group(f"at {step} env steps", f"{step / 1000:g}k", {e: step for e, r in usable.items() if step < r.budget})
@@ -186,31 +193,84 @@ def _interval(estimates: np.ndarray, column: int) -> str:
     return "–" if np.isnan(point) else f"{point:.2f}" + ("" if np.isnan(low) else f" [{low:.2f}, {high:.2f}]")
 
 
+def _short(value: float) -> str:
+    """:return: ``value`` to 3 significant digits (at most 2 decimals, no exponent): 4886, 24.5, -7.48, 0.05"""
+    return f"{value:.{min(2, max(0, 2 - int(np.floor(np.log10(max(abs(value), 1e-2))))))}f}"
+
+
 def _table(title: str, columns: Sequence[str], rows: Mapping[str, Sequence[str]]) -> list[str]:
     """:return: A markdown table under ``title``, one row per algorithm"""
     lines = ["", title, "", "| algorithm | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
     return lines + [f"| {name} | " + " | ".join(cells) + " |" for name, cells in rows.items()]
 
 
-def overview_markdown(runs: _RUNS, refs: dict[str, Reference], found: list[Group], figures: Sequence[str]) -> str:
-    """:return: ``overview.md`` (see the module docstring), naming the ``figures`` written beside it"""
+def _verdict(group: Group, name: str, refs: dict[str, Reference]) -> str:
+    """
+    :return: ``ahead / level / behind``: the number of the group's tasks where the label's 95% interval lies above
+        SAC's at the same env steps, overlaps it, lies below it (``–`` where the label or SAC has no interval)
+    """
+    counts, estimates = [0, 0, 0], group.rows[name][0]
+    for column, env in enumerate(group.steps):
+        sac = group.rows.get(refs[env].name, (np.full((3, 1), np.nan),))[0]
+        own, theirs = estimates[:, column], sac[:, min(column, sac.shape[1] - 1)]
+        if np.isnan(own[1:]).any() or np.isnan(theirs[1:]).any():
+            continue
+        counts[0 if own[1] > theirs[2] else 2 if own[2] < theirs[1] else 1] += 1
+    return " / ".join(map(str, counts)) if sum(counts) else "–"
+
+
+def headline_table(found: list[Group], names: Sequence[str], refs: dict[str, Reference]) -> list[str]:
+    """:return: One row per algorithm's own label (``names``, SAC's left out) and comparison: the overview in brief"""
+    lines = [
+        "| algorithm | env steps | tasks | all tasks: IQM [95% CI] | P(> SAC) | tasks ahead / level / behind SAC "
+        "| env steps/s ÷ SAC's |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for group in found:
+        for name in [name for name in names if name in group.rows and name not in {ref.name for ref in refs.values()}]:
+            estimates, improvement = group.rows[name]
+            tasks = int(np.sum(~np.isnan(estimates[0, : len(group.steps)])))
+            lines.append(
+                f"| {name} | {group.short} | {tasks} of {len(group.steps)} | {_interval(estimates, -2)} | "
+                + ("–" if np.isnan(improvement) else f"{improvement:.2f}")
+                + f" | {_verdict(group, name, refs)} | {_interval(estimates, -1)} |"
+            )
+    return lines
+
+
+def overview_markdown(
+    runs: _RUNS, refs: dict[str, Reference], found: list[Group], figures: Sequence[str], names: Sequence[str]
+) -> str:
+    """
+    :return: ``overview.md`` (see the module docstring), naming the ``figures`` written beside it; its parts between
+        ``<!-- headline -->`` / ``<!-- definitions -->`` and their closing comments are for pages to include alone
+        (the headline: :func:`headline_table` of the algorithms' own labels ``names``)
+    """
     lines = [
         "<!-- Written by python -m sb3_diffrep.benchmark --summarize from the runs under runs/: do not edit. -->",
         "",
+        f"Figures: {', '.join(f'`{name}`' for name in figures)}.",
+        "",
+        "<!-- headline -->",
+        *(headline_table(found, names, refs) if found else ["No task has SAC's runs: no normalised score."]),
+        "<!-- /headline -->",
+        "",
+        "<!-- definitions -->",
         "- **Normalised score**: (R − Z) / (R_SAC − Z) of a run's evaluation return R at the stated env steps. 1 is R_SAC, "
         "the mean return of SAC's runs at SAC's budget on the task; 0 is Z: no return (0) or, where lower, the untrained "
-        "policy's return (SAC's first evaluation), for tasks whose rewards are costs. Each task's R_SAC and Z: the first "
-        "table.",
+        "policy's return (SAC's first evaluation), for tasks whose rewards are costs. Each task's R_SAC and Z: the "
+        "references table.",
         "- **At equal env steps**: every label is read at the same env steps, SAC included: at SAC's budget, and in a "
-        f"table of its own at each shorter budget of a label. A task has no score without SAC's runs, or where R_SAC − Z "
-        f"is under {NEAR_ZERO:.0%} of the best label's.",
-        f"- **IQM [95% interval]** over seeds, by rliable's stratified bootstrap ({REPS} resamples; the point alone under "
-        f"{MIN_SEEDS} seeds); **all tasks**: the IQM of the scores of every task and seed of the table, for the labels "
-        "with runs on each; **P(> SAC)**: rliable's probability of improvement over SAC at the same env steps, averaged "
-        "over the tasks.",
+        "table of its own at each shorter budget of a label (and each env step a profile reads at). A task has no score "
+        f"without SAC's runs, or where R_SAC − Z is under {NEAR_ZERO:.0%} of the best label's.",
+        f"- **IQM [95% CI]** over seeds, by rliable's stratified bootstrap ({REPS} resamples; the point alone under "
+        f"{MIN_SEEDS} seeds); **all tasks**: the IQM of the scores of every task and seed, for the labels with runs on "
+        "each; **P(> SAC)**: rliable's probability of improvement over SAC at the same env steps, averaged over the "
+        "tasks; **ahead / level / behind**: the tasks where the label's interval lies above SAC's, overlaps it, lies "
+        "below it.",
         "- Final returns: each label's at its own budget. Env steps/s: relative to SAC's on the task, as the runs measured "
         "them (training time only; comparable where every run had a CPU core to itself).",
-        f"- Figures: {', '.join(f'`{name}`' for name in figures)}.",
+        "<!-- /definitions -->",
         "",
         "| task | SAC's runs | SAC's budget | R_SAC | untrained policy (env step) | Z | untrained policy's score |",
         "|---|---|---|---|---|---|---|",
@@ -235,31 +295,37 @@ def overview_markdown(runs: _RUNS, refs: dict[str, Reference], found: list[Group
     def speed(own: list[np.ndarray]) -> float:
         return float(np.mean([run["env_steps_per_s"][-1] for run in own]))
 
-    finals, speeds = {}, {}
+    finals, seeds, speeds = {}, {}, {}
     for name in dict.fromkeys(name for env in runs for name in runs[env]):
         pairs = [(runs[env].get(name), runs[env].get(refs[env].name)) for env in runs]
         finals[name] = [final(own) if own else "–" for own, _ in pairs]
+        seeds[name] = [", ".join(_short(run["eval_return_mean"][-1]) for run in own) if own else "–" for own, _ in pairs]
         speeds[name] = [f"{speed(own) / speed(sac):.2f}" if own and sac else "–" for own, sac in pairs]
     lines += _table("Final return (mean ± std over seeds) at each label's budget (env steps):", list(runs), finals)
+    lines += _table("Final return of each seed (seeds 0, 1, 2, ... in order):", list(runs), seeds)
     lines += _table("Env steps/s relative to SAC's (means over seeds):", list(runs), speeds)
     return "\n".join([*lines, ""])
 
 
-def overview_figure(found: list[Group], style: dict[str, dict[str, Any]]) -> Any:
-    """:return: The interval plot of the groups' rows (rliable's ``plot_interval_estimates``), reference lines at 0 and 1"""
+def overview_figure(found: list[Group], style: dict[str, dict[str, Any]], names: Sequence[str]) -> Any:
+    """
+    :return: The interval plot of the groups' rows of ``names`` (rliable's ``plot_interval_estimates``), reference lines
+        at 0 and 1
+    """
     tasks = list(found[0].steps)
     keep = [*range(len(tasks)), *([len(tasks)] if len(tasks) > 1 else []), len(tasks) + 1]  # all tasks: if several
     metric_names = [[*tasks, "IQM, all tasks", "env steps/s ÷ SAC's"][column] for column in keep]
     points, intervals, colours, rows = {}, {}, {}, list[tuple[str, str]]()
+    found = [group for group in found if set(group.rows) & set(names)]
     for group in found:
-        for name, (estimates, _) in group.rows.items():
+        for name, (estimates, _) in [(name, row) for name, row in group.rows.items() if name in names]:
             key = name if len(found) == 1 else f"{name} @ {group.short}"
             every = np.full((3, len(tasks) + 2), np.nan)
             every[:, [*(tasks.index(env) for env in group.steps), -2, -1]] = estimates
             points[key], intervals[key], colours[key] = every[0, keep], every[1:, keep], style[name]["color"]
             rows.insert(0, (key, name))  # rliable draws its first row at the bottom
     height = max(0.32 * len(rows), 1.6)
-    xlabel = "normalised score: 1 is SAC's mean return at its budget, 0 is Z (overview.md)"
+    xlabel = "normalised score: 1 is SAC's mean return at its budget, 0 no return (or the untrained policy's, if lower)"
     figure, axes = rliable()[2].plot_interval_estimates(
         points, intervals, metric_names, algorithms=[key for key, _ in rows], colors=colours, subfigure_width=2.1, max_ticks=3,
         row_height=height / len(rows), xlabel=xlabel + ("" if len(found) == 1 else "; each row at its env steps (@)"),
@@ -270,7 +336,7 @@ def overview_figure(found: list[Group], style: dict[str, dict[str, Any]]) -> Any
         axis.set_title(title.replace("-", "-\n", 1) if len(title) > 16 else title, fontsize="x-large")
         axis.tick_params(labelsize="x-large")
         axis.set_ylim(-0.6, len(rows) - 0.4)  # every panel's rows level with the names, also where some are empty
-        for end in np.cumsum([len(group.rows) for group in found])[:-1]:
+        for end in np.cumsum([len(set(group.rows) & set(names)) for group in found])[:-1]:
             axis.axhline(len(rows) - end - 0.5, color="0.7", linewidth=0.8)
         for value, line in ((1.0, "--"), (0.0, ":")) if column < len(keep) - 1 else ((1.0, "--"),):
             axis.axvline(value, color="0.4", linestyle=line, linewidth=1, zorder=0)
@@ -345,13 +411,14 @@ def curves_figure(
     return figure
 
 
-def write_overview(out: Path, envs: Sequence[str], first: Sequence[str] = ()) -> str:
+def write_overview(out: Path, envs: Sequence[str], first: Sequence[str] = (), read_at: Sequence[int] = ()) -> str:
     """
     Write ``overview.md`` and the figures of a results folder (see the module docstring).
 
     :param out: Results folder
     :param envs: Gymnasium ids, in the order of the figures and tables
     :param first: Labels to report first (:func:`~sb3_diffrep.benchmark.summary.finished_runs`)
+    :param read_at: Env steps at which every label is also compared (:func:`groups`)
     :return: The markdown
     :raises ImportError: Without rliable (the ``[results]`` extra)
     """
@@ -361,14 +428,15 @@ def write_overview(out: Path, envs: Sequence[str], first: Sequence[str] = ()) ->
     runs = {env: {name: found for name, (found, _) in finished_runs(out, env, first).items()} for env in envs}
     runs = {env: found for env, found in runs.items() if found}
     refs = {env: task_reference(found) for env, found in runs.items()}
-    found, names = groups(runs, refs), list(dict.fromkeys(name for env in runs for name in runs[env]))
+    found, names = groups(runs, refs, read_at), list(dict.fromkeys(name for env in runs for name in runs[env]))
     own = [name for name in names if name == family(name)] or names
     ends = {env: ref.budget for env, ref in refs.items() if not ref.note}
     draw = partial(curves_figure, runs, ends=ends, band=bands(runs))
     wallclock = any(len({budget_of(r) for r in found.values()}) > 1 for found in runs.values())
     wallclock |= any(family(name).endswith("crossq") for name in names)
     figures = {
-        "overview.png": partial(overview_figure, found, styles(names)) if found else None,
+        "overview.png": partial(overview_figure, found, styles(names), own) if found else None,
+        "overview_variants.png": partial(overview_figure, found, styles(names), names) if found and own != names else None,
         "curves.png": partial(draw, own, "step"),
         "curves_variants.png": partial(draw, names, "step") if own != names else None,
         "curves_wallclock.png": partial(draw, own, "wall_time_s") if wallclock else None,
@@ -378,6 +446,6 @@ def write_overview(out: Path, envs: Sequence[str], first: Sequence[str] = ()) ->
         figure = make()
         write_atomically(out / file, partial(figure.savefig, format="png", bbox_inches="tight", dpi=110))
         plt.close(figure)
-    markdown = overview_markdown(runs, refs, found, list(written))
+    markdown = overview_markdown(runs, refs, found, list(written), own)
     write_atomically(out / "overview.md", lambda handle: handle.write(markdown.encode()))
     return markdown

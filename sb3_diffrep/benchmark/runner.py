@@ -95,24 +95,19 @@ class RunCheckpointCallback(BaseCallback):
     :param sessions: The run's sessions (the list itself: sessions added later are saved too)
     """
 
-    def __init__(
-        self, folder: Path, save_freq: int, recorder: EvalRecorder, sessions: list[dict[str, Any]] | None = None
-    ) -> None:
+    def __init__(self, folder: Path, save_freq: int, recorder: EvalRecorder, sessions: list[dict[str, Any]]) -> None:
         super().__init__()
-        self.folder, self.save_freq, self.recorder = folder, save_freq, recorder
-        self.sessions = sessions if sessions is not None else []
-        self._next_save = save_freq
+        self.folder, self.save_freq, self.recorder, self.sessions = folder, save_freq, recorder, sessions
+        self._periods = 0  # the checkpoint periods (save_freq env steps each) already past
 
     def _on_training_start(self) -> None:
-        self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
+        self._periods = self.num_timesteps // self.save_freq
 
     def _on_rollout_start(self) -> None:
-        if self.num_timesteps < self._next_save:
-            return
-        with self.recorder.paused():
-            assert isinstance(self.model, BaseAlgorithm)
-            save_run_checkpoint(self.folder, self.model, self.recorder, sessions=self.sessions)
-        self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
+        if self.num_timesteps // self.save_freq > self._periods:
+            with self.recorder.paused():
+                save_run_checkpoint(self.folder, self.model, self.recorder, sessions=self.sessions)
+            self._periods = self.num_timesteps // self.save_freq
 
     def _on_step(self) -> bool:
         return True
@@ -128,14 +123,12 @@ class RunFinishedError(RunLockedError):
 
 def run_one(spec: RunSpec) -> int:
     """
-    Train one run and write its CSV and ``seed<k>.json``; ``seed<k>.done`` marks it finished, at its budget. A run that
-    a callback stopped before its budget (e.g. ``StopTrainingOnMaxEpisodes`` in the entry's ``callback``) is not
-    finished: ``seed<k>.stopped`` marks it, its JSON says at which step (``stopped_early_at``), and the summary lists it
-    apart instead of cutting the other seeds' curves to its length; it is not run again. A run with a checkpoint
-    in its checkpoint folder continues from it (see the module docstring) and writes the evaluations of an
-    uninterrupted run; with ``spec.checkpoint_freq > 0`` it checkpoints every ``checkpoint_freq`` env steps. The
-    checkpoint folder is deleted when the run finishes. The run holds a lock (``<checkpoint folder>.lock``, with
-    ``filelock``; the OS releases it when the process dies) for as long as it runs.
+    Train one run and write its CSV and ``seed<k>.json``, ended by :meth:`~sb3_diffrep.benchmark.records.RunRecord.end`
+    (``seed<k>.done`` at its budget; ``seed<k>.stopped`` where a callback, e.g. ``StopTrainingOnMaxEpisodes`` in the
+    entry's ``callback``, stopped it before: the summary lists it apart, it is not run again). It resumes from its
+    checkpoint folder (see the module docstring), checkpoints every ``spec.checkpoint_freq`` env steps (0: never) and
+    deletes that folder when it ends; it holds a lock (``<checkpoint folder>.lock``, with ``filelock``; the OS releases
+    it when the process dies) for as long as it runs.
 
     :param spec: The run
     :return: The env step it reached (``spec.steps`` or more if finished, fewer if stopped early)
@@ -161,29 +154,29 @@ def run_one(spec: RunSpec) -> int:
 
 def _train(spec: RunSpec) -> int:
     prepared = prepare_run(spec.label, spec.env_id, spec.seed, spec.steps)
-    if prepared.settings() != spec.settings:
-        prepared.close()
-        raise RuntimeError(f"{spec}: its settings here differ from its spec's (made by other code?)")
-    saved = latest_run_checkpoint(spec.checkpoint_dir)
-    path, extras = saved or (None, {})
-    model = load_checkpoint(path, env=prepared.env, device=spec.device) if path else prepared.new_model(spec.device)
-    assert isinstance(model, BaseAlgorithm)
-    if extras and extras["eval_env"]["captured"]:
-        restore_env_state(prepared.eval_env, extras["eval_env"])
-    if model.num_timesteps > spec.steps:
-        raise ValueError(f"The checkpoint {path or ''} is at step {model.num_timesteps} > {spec.steps}")
-    recorder = EvalRecorder(
-        prepared.eval_env, spec.eval_freq, spec.eval_episodes, spec.csv_path, spec.steps, extras.get("recorder")
-    )
-    record = RunRecord(spec.csv_path.with_suffix(".json"), spec.record(), extras.get("sessions"))
-    record.start(model.num_timesteps)
-    callbacks = [recorder, *prepared.entry.callbacks]
-    if spec.checkpoint_freq > 0:
-        callbacks.append(RunCheckpointCallback(spec.checkpoint_dir, spec.checkpoint_freq, recorder, record.sessions))
-    try:
+    try:  # the run's two envs are closed however it ends: one command runs many runs in one process
+        if prepared.settings() != spec.settings:
+            raise RuntimeError(f"{spec}: its settings here differ from its spec's (made by other code?)")
+        saved = latest_run_checkpoint(spec.checkpoint_dir)
+        path, extras = saved or (None, {})
+        model = load_checkpoint(path, env=prepared.env, device=spec.device) if path else prepared.new_model(spec.device)
+        if extras and extras["eval_env"]["captured"]:
+            restore_env_state(prepared.eval_env, extras["eval_env"])
+        if model.num_timesteps > spec.steps:
+            raise ValueError(f"The checkpoint {path or ''} is at step {model.num_timesteps} > {spec.steps}")
+        recorder = EvalRecorder(
+            prepared.eval_env, spec.eval_freq, spec.eval_episodes, spec.csv_path, spec.steps, extras.get("recorder")
+        )
+        record = RunRecord(spec.csv_path.with_suffix(".json"), spec.record(), extras.get("sessions"))
+        record.start(model.num_timesteps)
+        callbacks = [recorder, *prepared.entry.callbacks]
+        if spec.checkpoint_freq > 0:
+            callbacks.append(
+                RunCheckpointCallback(spec.checkpoint_dir, spec.checkpoint_freq, recorder, record.data["sessions"])
+            )
         model.learn(spec.steps - model.num_timesteps, callback=callbacks, reset_num_timesteps=saved is None)
+        record.end(model.num_timesteps, spec.steps)  # short of it where a callback returned False
+        shutil.rmtree(spec.checkpoint_dir, ignore_errors=True)
+        return model.num_timesteps
     finally:
-        recorder.close()
-    record.end(model.num_timesteps, spec.steps)  # short of it where a callback returned False
-    shutil.rmtree(spec.checkpoint_dir, ignore_errors=True)
-    return model.num_timesteps
+        prepared.close()

@@ -63,14 +63,6 @@ def canonical_repr(value: Any) -> str:
     return repr(value)
 
 
-def describe_settings(settings: dict[str, Any]) -> dict[str, str]:
-    """
-    :return: The settings as strings (:func:`canonical_repr` of what is not a string), sorted by name, as the JSON
-        records them
-    """
-    return {key: value if isinstance(value, str) else canonical_repr(value) for key, value in sorted(settings.items())}
-
-
 @dataclasses.dataclass
 class PreparedRun:
     """The envs and the constructor arguments of a run, before its model exists."""
@@ -90,18 +82,20 @@ class PreparedRun:
         return self.label.algorithm_class(self.entry.policy, self.env, seed=self.seed, **{**self.kwargs, "device": device})
 
     def settings(self) -> dict[str, str]:
-        """:return: The effective settings, as the run's JSON records them (:func:`describe_settings`)"""
-        policy = self.entry.policy
-        return describe_settings(
-            {
-                "policy": policy if isinstance(policy, str) else policy.__qualname__,
-                **self.kwargs,
-                "env_kwargs": self.entry.env_kwargs,
-                "frame_stack": self.entry.frame_stack,
-                "normalize": self.entry.normalize_kwargs if self.entry.normalize else False,
-                **self.entry.wrapper_settings,
-            }
-        )
+        """
+        :return: The effective settings as the run's JSON records them: strings (:func:`canonical_repr` of what is not
+            a string), sorted by name
+        """
+        entry = self.entry
+        settings = {
+            "policy": entry.policy if isinstance(entry.policy, str) else entry.policy.__qualname__,
+            **self.kwargs,
+            "env_kwargs": entry.env_kwargs,
+            "frame_stack": entry.frame_stack,
+            "normalize": entry.normalize_kwargs if entry.normalize else False,
+            **entry.wrapper_settings,
+        }
+        return {key: value if isinstance(value, str) else canonical_repr(value) for key, value in sorted(settings.items())}
 
     def close(self) -> None:
         """Close both envs."""

@@ -5,10 +5,17 @@ from __future__ import annotations
 import numpy as np
 
 
+def interquartile_mean(values: np.ndarray, axis: int = 0) -> np.ndarray:
+    """:return: The interquartile mean (25% trimmed mean) along ``axis`` (the mean for fewer than 4 values)"""
+    from scipy import stats
+
+    return stats.trim_mean(values, 0.25, axis=axis)
+
+
 def interquartile_mean_ci(values: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
     """
-    Interquartile mean of per-seed scores with a 95% percentile-bootstrap confidence interval (rliable's statistic
-    for one task; rliable itself does not import with pandas 3, so scipy computes it).
+    :func:`interquartile_mean` of per-seed scores with a 95% percentile-bootstrap confidence interval (rliable's
+    statistic for one task; rliable itself does not import with pandas 3, so scipy computes it).
 
     :param values: One score per seed
     :param seed: Seed of the bootstrap
@@ -16,18 +23,10 @@ def interquartile_mean_ci(values: np.ndarray, seed: int = 0) -> tuple[float, flo
     """
     from scipy import stats
 
-    def iqm(sample: np.ndarray, axis: int = -1) -> np.ndarray:
-        return stats.trim_mean(sample, 0.25, axis=axis)
-
-    result = stats.bootstrap((values,), iqm, n_resamples=2000, confidence_level=0.95, method="percentile", random_state=seed)
-    return float(iqm(values)), float(result.confidence_interval.low), float(result.confidence_interval.high)
-
-
-def interquartile_mean(values: np.ndarray, axis: int = 0) -> np.ndarray:
-    """:return: The interquartile mean (25% trimmed mean) along ``axis`` (the mean for fewer than 4 values)"""
-    from scipy import stats
-
-    return stats.trim_mean(values, 0.25, axis=axis)
+    result = stats.bootstrap(
+        (values,), interquartile_mean, n_resamples=2000, confidence_level=0.95, method="percentile", random_state=seed
+    )
+    return float(interquartile_mean(values)), float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def area_under_curve(steps: np.ndarray, returns: np.ndarray) -> float:

@@ -1,12 +1,12 @@
 """
 The benchmark's report, from the runs on disk alone: ``summary.md`` (per env, one row per run folder: final return,
 IQM with a bootstrap CI, AUC, env steps to SAC's final return after the warm-up, the paper's last-window mean, env
-steps/s; where the labels' budgets differ, the return of every label at each budget; the return at equal wall-clock;
-success rates; settings and commits), the curves against env steps and wall-clock time (each label in its algorithm's
-colour and marker, :func:`styles`, as in every figure), and with a ``reference`` folder the price of partial
-observability of the ``-MaskedVel-v5`` tasks. Every column is defined in the docs (``docs/guide/benchmark.md``, "The
-summary"). :func:`summarize` also writes the overview's figures and table (:mod:`~sb3_diffrep.benchmark.report`, where
-rliable is installed).
+steps/s; where the labels' budgets differ or a profile names ``read_at`` steps, the return of every label at each of
+those env steps; the return at equal wall-clock; success rates; settings and commits) and with a ``reference`` folder
+the price of partial observability of the ``-MaskedVel-v5`` tasks. Every column is defined in the docs
+(``docs/guide/benchmark.md``, "The summary"). :func:`summarize` also writes the overview's table and every figure
+(:mod:`~sb3_diffrep.benchmark.report`, where rliable is installed), each label in its algorithm's colour and marker
+(:func:`styles`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from __future__ import annotations
 import warnings
 from collections import Counter
 from collections.abc import Sequence
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -122,13 +121,6 @@ def common_evaluations(runs: list[np.ndarray], field: str) -> tuple[np.ndarray, 
     return runs[0]["step"][:length], np.stack([run[field][:length] for run in runs])
 
 
-def _plot(axis: Any, x: np.ndarray, curves: np.ndarray, label: str, style: dict[str, Any]) -> None:
-    """Mean ± std over seeds, in the label's :func:`styles`."""
-    mean, std = curves.mean(axis=0), curves.std(axis=0)
-    axis.plot(x, mean, label=label, markersize=3, **style)
-    axis.fill_between(x, mean - std, mean + std, alpha=0.2, color=style["color"])
-
-
 def _success_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
     """Success rate by evaluation step (mean ± std over seeds), for the labels whose env reports ``is_success``."""
     rows = {}
@@ -176,18 +168,38 @@ def returns_at(runs: list[np.ndarray], step: int) -> np.ndarray:
     return np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in runs])
 
 
-def _budget_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
-    """The return of every label at each label's budget, where the budgets differ (see the module docstring)."""
-    budgets = _budgets(runs_by_label)
-    if len(budgets) < 2:
+def _budget_table(runs_by_label: dict[str, list[np.ndarray]], read_at: Sequence[int] = (), window: int = 0) -> list[str]:
+    """
+    The return of every label at each label's budget, where the budgets differ, and at the ``read_at`` env steps: the
+    IQM over seeds, then (at the ``read_at`` steps) mean ± std and the last-window mean (see the module docstring).
+    """
+    steps = sorted({*_budgets(runs_by_label), *read_at})
+    if len(steps) < 2:
         return []
-    lines = ["", "Return at equal env steps, at each label's budget (IQM [95% CI] over seeds; the mean of fewer):", ""]
-    lines += ["| algorithm | " + " | ".join(f"{budget} steps" for budget in budgets) + " |", "|---|" + "---|" * len(budgets)]
+    lines = ["", "Return at equal env steps (IQM [95% CI] over seeds; the mean of fewer; –: past the label's budget):", ""]
+    lines += ["| algorithm | " + " | ".join(f"{step} steps" for step in steps) + " |", "|---|" + "---|" * len(steps)]
     for label, runs in runs_by_label.items():
         cells = []
-        for budget in budgets:
-            values = returns_at(runs, budget) if budget <= budget_of(runs) else None
+        for step in steps:
+            values = returns_at(runs, step) if step <= budget_of(runs) else None
             cells.append("–" if values is None else _iqm_text(values, f"{values.mean():.1f} (mean of {len(runs)})"))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    if not read_at:
+        return lines
+    steps = sorted({*read_at, *(budget_of(runs) for runs in runs_by_label.values())})
+    lines += ["", f"Return, mean ± std over seeds / the last-window mean (evaluations in the last {window} env steps):", ""]
+    lines += ["| algorithm | " + " | ".join(f"{step} steps" for step in steps) + " |", "|---|" + "---|" * len(steps)]
+    for label, runs in runs_by_label.items():
+        cells = []
+        for step in steps:
+            if step > budget_of(runs):
+                cells.append("–")
+                continue
+            values = returns_at(runs, step)
+            windowed = np.array(
+                [run["eval_return_mean"][(run["step"] > step - window) & (run["step"] <= step)].mean() for run in runs]
+            )
+            cells.append(f"{values.mean():.1f} ± {values.std():.1f} / {windowed.mean():.1f} ± {windowed.std():.1f}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
 
@@ -255,10 +267,8 @@ def _settings_section(infos_by_label: dict[str, list[dict[str, Any]]]) -> list[s
     return ["", "Settings (seed 0's; every seed has the same) and commits:", "", *lines] if lines else []
 
 
-def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any) -> list[str]:
-    """The markdown of one env (and its two plots)."""
-    from matplotlib.ticker import EngFormatter
-
+def _env_section(out: Path, env_id: str, algos: list[str], window: int, read_at: Sequence[int] = ()) -> list[str]:
+    """The markdown of one env."""
     found = finished_runs(out, env_id, algos)
     runs_by_label = {label: runs for label, (runs, _) in found.items()}
     speeds = {label: float(np.mean([run["env_steps_per_s"][-1] for run in runs])) for label, runs in runs_by_label.items()}
@@ -283,26 +293,11 @@ def _env_section(out: Path, env_id: str, algos: list[str], window: int, plt: Any
         lines += [
             f"- `{run['folder']}` seed {run['seed']}: env step {run['stopped_early_at']} of {run['steps']}" for run in stopped
         ]
-    lines += _budget_table(runs_by_label)
+    lines += _budget_table(runs_by_label, read_at, window)
     lines += _wallclock_table(runs_by_label)
     lines += _success_table(runs_by_label)
     lines += _settings_section(infos_by_label)
-    for suffix, field, xlabel in (("", "step", "env steps"), ("_wallclock", "wall_time_s", "wall-clock time (s)")):
-        figure, axis = plt.subplots(figsize=(6, 4))
-        for label, runs in runs_by_label.items():
-            _, curves = common_evaluations(runs, "eval_return_mean")
-            _plot(axis, common_evaluations(runs, field)[1].mean(axis=0), curves, label, styles(list(runs_by_label))[label])
-        title = env_id if not suffix else f"{env_id}\n({WALL_CLOCK_NOTE})"
-        axis.set(xlabel=xlabel, ylabel="evaluation return", title=title)
-        axis.xaxis.set_major_formatter(EngFormatter(sep=""))  # 50k, 200k: long budgets' ticks stay apart
-        axis.legend(loc="upper left", bbox_to_anchor=(1.02, 1), fontsize="small", frameon=False)  # beside the curves
-        # Written whole or not at all: two commands on one folder never leave a torn file.
-        write_atomically(
-            out / f"curves_{env_id}{suffix}.png",
-            partial(figure.savefig, format="png", bbox_inches="tight", dpi=120),
-        )
-        plt.close(figure)
-    return [*lines, "", f"Curves: `curves_{env_id}.png`, `curves_{env_id}_wallclock.png` ({WALL_CLOCK_NOTE}).", ""]
+    return [*lines, ""]
 
 
 def envs_on_record(out: Path, envs: Sequence[str], order: Sequence[str] = ()) -> list[str]:
@@ -419,9 +414,11 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
     return [*header, *rows, ""]
 
 
-def summarize(out: Path, envs: list[str], algos: list[str], window: int, reference: Path | None = None) -> str:
+def summarize(
+    out: Path, envs: list[str], algos: list[str], window: int, reference: Path | None = None, read_at: Sequence[int] = ()
+) -> str:
     """
-    Write ``summary.md`` and the plots of every env (see the module docstring), then the overview
+    Write ``summary.md`` (see the module docstring), then the overview and every figure
     (:func:`~sb3_diffrep.benchmark.report.write_overview`; a warning instead without rliable); return the markdown.
 
     :param out: Results folder
@@ -429,16 +426,12 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int, referen
     :param algos: Run labels to report first; other labels found under ``runs/<env>/`` follow
     :param window: Env steps of the final window of the paper's statistic
     :param reference: Results folder of the fully observed tasks, for the price of partial observability
+    :param read_at: Env steps at which every label is also read (a profile's ``read_at``), besides the labels' budgets
     :return: The markdown
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
     lines = ["# Benchmark summary", ""]
     for env_id in envs:
-        lines += _env_section(out, env_id, algos, window, plt)
+        lines += _env_section(out, env_id, algos, window, read_at)
     if reference is not None:
         lines += price_of_partial_observability(out, reference, envs, algos)
     markdown = "\n".join(lines)
@@ -446,7 +439,7 @@ def summarize(out: Path, envs: list[str], algos: list[str], window: int, referen
     try:
         from sb3_diffrep.benchmark.report import write_overview
 
-        write_overview(out, envs, algos)
+        write_overview(out, envs, algos, read_at)
     except ImportError as error:
         warnings.warn(f"overview.md and its figures not written: {error}")
     return markdown

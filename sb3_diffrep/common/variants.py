@@ -31,7 +31,7 @@ Known differences from the references (not matched, each for the reason given):
 Settings of the SAC loop that the reference codes also changed (warm-up, initial temperature, target update
 period, batch size) are SAC arguments with SB3 defaults, not part of a variant; they are listed in
 :data:`REFERENCE_SAC_KWARGS`. The shipped MuJoCo zoo entries used the 2024 code's loop in 0.1; since 0.2 they take
-rl_zoo3's SAC loop, which did better at 50K steps (docs/benchmarks.md, "The SAC loop"); the benchmark's paper profile
+rl_zoo3's SAC loop, which did better at 50K steps (docs/results/standard.md); the benchmark's paper profile
 keeps the 2024 loop.
 """
 

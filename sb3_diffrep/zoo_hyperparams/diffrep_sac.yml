@@ -20,7 +20,7 @@
 #           defaults").
 #   [paper] the paper's protocol: 200K environment steps on the MBBL tasks (Table 1)
 #   [cpu]   a deviation for cost on CPUs, with the measurement in the comment
-#   [bench] measured on this project's benchmark (docs/benchmarks.md, 3 seeds each): critic_trains_psi: True, the
+#   [bench] measured on this project's benchmark (docs/results/standard.md, 3 seeds each): critic_trains_psi: True, the
 #           critic's TD gradient into psi besides score matching. A deviation from both state-based reference codes
 #           (they keep psi out of the critic's gradient; the authors' image code lets it in). Standard profile
 #           (50K steps) against the same entry without it: Hopper-v5 586 +- 136 vs 371 +- 28, HalfCheetah-v5
@@ -59,7 +59,7 @@ MountainCarContinuous-v0:
 # temperature 1, target update every step, batch 256); library-default representation, except [bench]'s
 # critic_trains_psi on the five entries that set it.
 # The SAC loop is the zoo's, not [rlrep]'s, since 0.2.0: on the standard profile (50K steps, 3 seeds,
-# docs/benchmarks.md) it gave DiffRepSAC a higher return and area under the curve on HalfCheetah, Hopper, Walker2d
+# docs/results/standard.md) it gave DiffRepSAC a higher return and area under the curve on HalfCheetah, Hopper, Walker2d
 # and Ant (v5) than the reference code's loop.
 # buffer_size 2e5 = the whole run (identical to the reference's 1e6 for a 200K-step run, 5x less memory).
 # The anchor *mujoco is these settings without [bench]'s critic_trains_psi.
@@ -163,7 +163,7 @@ FetchReach-v4:
   policy_kwargs: "dict(net_arch=[64, 64], critic_net_arch=[256], n_critics=1)"
 
 # [zoo] the zoo's TQC FetchPush-v1 entry (1M steps, batch 2048, tau 0.05, actor [512, 512, 512]); two critic
-# heads on psi. On a 2-core CPU this is days of training: see docs/benchmarks.md for what was measured.
+# heads on psi. On a 2-core CPU this is days of training: see docs/results/standard.md for what was measured.
 FetchPush-v4:
   n_timesteps: !!float 1e6
   policy: 'MultiInputPolicy'
