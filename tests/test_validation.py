@@ -244,6 +244,26 @@ def test_settings_that_act_or_that_the_user_did_not_set_are_accepted(algorithm, 
     assert algorithm.load(tmp_path / "model.zip").psi_tau == model.psi_tau
 
 
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepTD3])
+def test_a_setting_that_cannot_act_is_refused_when_the_model_is_built_later(algorithm):
+    # encoder_tau's refusal needs the built policy (an image input or not): the constructor's _init_setup_model=False
+    # left it unchecked before; _setup_model checks it whenever it is called
+    model = algorithm("MlpPolicy", "Pendulum-v1", **tiny_kwargs(encoder_tau=0.05), _init_setup_model=False)
+    with pytest.raises(ValueError, match=rf"^{algorithm.__name__} does not support encoder_tau=0.05.*image"):
+        model._setup_model()
+
+
+@pytest.mark.parametrize("algorithm", [DiffRepSAC, DiffRepTD3, DiffRepCrossQ])
+def test_a_load_override_that_cannot_act_is_refused_as_the_constructor_refuses_it(algorithm, tmp_path):
+    algorithm("MlpPolicy", "Pendulum-v1", **tiny_kwargs()).save(tmp_path / "online.zip")  # psi_target_mode: online
+    with pytest.raises(ValueError, match=rf"^{algorithm.__name__} does not support psi_tau=0.3"):
+        algorithm.load(tmp_path / "online.zip", psi_tau=0.3)
+    assert algorithm.load(tmp_path / "online.zip", learning_rate=1e-4).learning_rate == 1e-4  # other overrides: as SB3
+    if algorithm is not DiffRepCrossQ:  # where ψ̄ exists the override acts, and is kept
+        algorithm("MlpPolicy", "Pendulum-v1", **tiny_kwargs(psi_target_mode="ema_next")).save(tmp_path / "ema.zip")
+        assert algorithm.load(tmp_path / "ema.zip", psi_tau=0.3).psi_tau == 0.3
+
+
 # --- issue #39: one place reads the Diff-SR arguments and makes the env ----------------------------------------------
 
 

@@ -226,6 +226,13 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
 
     # --- construction: before SB3's constructor --------------------------------------------------------------------
 
+    def _inactive_settings(self) -> dict[str, tuple[Any, str]]:
+        """
+        :return: The settings this model's configuration leaves nothing to act on, in the form of
+            :attr:`unsupported_settings` (none here; ``TargetCriticAlgorithm`` names its own)
+        """
+        return {}
+
     def _resolve_settings(
         self, variant: str | None, diffrep_kwargs: Mapping[str, Any], policy_kwargs: dict[str, Any] | None, stacklevel: int
     ) -> tuple[DiffRepSettings, dict[str, Any]]:
@@ -618,7 +625,8 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "representation", "representation_learner", "diffusion_schedule"]
+        excluded = ["representation", "representation_learner", "diffusion_schedule", "_given_settings"]
+        return [*super()._excluded_save_params(), *excluded]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, saved_pytorch_variables = super()._get_torch_save_params()
@@ -658,7 +666,9 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         """
         SB3's ``load``, also accepting an env id for ``env`` (made as the constructor makes it). A model saved by
         another algorithm (its policy class not one this algorithm can use) is refused, naming the algorithm it
-        belongs to, before anything is built (:meth:`_check_policy`, which the constructor calls).
+        belongs to, before anything is built (:meth:`_check_policy`, which the constructor calls); an override in
+        ``kwargs`` that cannot act on the loaded model (:attr:`unsupported_settings`, :meth:`_inactive_settings`) is
+        refused as the constructor refuses it.
 
         :param path: Path (or file object) of the saved model
         :param env: The environment to attach: a Gym env, a VecEnv, an env id or None
@@ -675,7 +685,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         for old, new in RENAMED_SETTINGS.items():  # over a 0.2 model's saved old name, which _setup_model maps
             if new in kwargs:
                 kwargs[old] = kwargs[new]
-        return super().load(
+        model = super().load(
             path,
             env=env,
             device=device,
@@ -684,3 +694,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
             force_reset=force_reset,
             **kwargs,
         )
+        # An override the loaded model cannot act on is refused as the constructor refuses it (e.g. psi_tau without ψ̄)
+        refused = {**model.unsupported_settings, **model._inactive_settings()}
+        check_supported(cls.__name__, {key: value for key, value in kwargs.items() if key in refused}, refused)
+        return model

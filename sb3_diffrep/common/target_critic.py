@@ -128,9 +128,9 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
         if diffrep_kwargs.get("psi_tau") is not None:
             given["psi_tau"] = diffrep_kwargs["psi_tau"]
         check_supported(type(self).__name__, given, self._inactive_settings())
+        self._given_settings = given  # checked again once built (encoder_tau), by _setup_model: also when called later
         if _init_setup_model:
             self._setup_model()
-            check_supported(type(self).__name__, given, self._inactive_settings())  # encoder_tau: known once built
 
     def _store_target_settings(
         self,
@@ -189,6 +189,9 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
+        # encoder_tau can act only with an image input, known once the policy is built; a loaded model has no
+        # _given_settings (not saved): its file's settings were checked when it was made, load's overrides by load
+        check_supported(type(self).__name__, getattr(self, "_given_settings", {}), self._inactive_settings())
         self.ucb_bonus = None
         if self.ucb_coef > 0:
             self.ucb_bonus = EllipticalBonus(
