@@ -189,5 +189,6 @@ paper_budget:
   budgets:
     diffrep_sac_critic_psi: {HalfCheetah-MaskedVel-v5: 200000, Walker2d-MaskedVel-v5: 200000}
     ppo_lstm: {HalfCheetah-MaskedVel-v5: 200000, Walker2d-MaskedVel-v5: 200000}
-    diffrep_sac: {HalfCheetah-v5: 200000, HalfCheetah-MaskedVel-v5: 200000}
+    # masked: the shipped default (critic_trains_psi false) against diffrep_sac_critic_psi on both tasks, the rule's two
+    diffrep_sac: {HalfCheetah-v5: 200000, HalfCheetah-MaskedVel-v5: 200000, Walker2d-MaskedVel-v5: 200000}
     crossq: {HalfCheetah-v5: 100000}
