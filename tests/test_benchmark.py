@@ -183,6 +183,8 @@ def test_seed_option_runs_exactly_those_seeds_and_summarize_rebuilds_the_summary
         (["--seed", "1", "--seeds", "2"], "not both"),
         (["--seed", "-1"], "seeds >= 0"),
         (["--summarize"], "no runs"),
+        (["--algos", "sac", "sac"], "gives the label(s) ['sac'] twice"),  # was: "--diffrep-name ... of a baseline"
+        (["--algos", "diffrep_sac", "sac", "--diffrep-name", "sac"], "--diffrep-name 'sac' is also a baseline's label"),
     ],
 )
 def test_seed_options_refuse_what_they_cannot_mean(tmp_path, capsys, argv, problem):

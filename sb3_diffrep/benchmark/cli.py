@@ -120,7 +120,11 @@ def select_labels(args: argparse.Namespace, profile: Profile, parser: argparse.A
             name: Label(algo, overrides=profile.algo_overrides.get(algo, {})) for name, algo in zip(names, algos, strict=True)
         }
         if len(chosen) < len(algos):
-            parser.error(f"--diffrep-name {args.diffrep_name!r} is also the label of a baseline")
+            repeated = sorted({name for name in names if names.count(name) > 1})
+            parser.error(
+                f"--algos {' '.join(algos)} gives the label(s) {repeated} twice: name each algorithm once"
+                + (f" (--diffrep-name {args.diffrep_name!r} is also a baseline's label)" if "diffrep_sac" in algos else "")
+            )
     drop = tuple(args.diffrep_drop)
     for name, label in chosen.items():
         if label.algo == "diffrep_sac":
