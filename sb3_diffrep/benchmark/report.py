@@ -211,8 +211,9 @@ def _verdict(group: Group, name: str, refs: dict[str, Reference]) -> str:
     """
     counts, estimates = [0, 0, 0], group.rows[name][0]
     for column, env in enumerate(group.steps):
-        sac = group.rows.get(refs[env].name, (np.full((3, 1), np.nan),))[0]
-        own, theirs = estimates[:, column], sac[:, min(column, sac.shape[1] - 1)]
+        if refs[env].name not in group.rows:
+            continue
+        own, theirs = estimates[:, column], group.rows[refs[env].name][0][:, column]  # rows: (3, tasks + 2) each
         if np.isnan(own[1:]).any() or np.isnan(theirs[1:]).any():
             continue
         counts[0 if own[1] > theirs[2] else 2 if own[2] < theirs[1] else 1] += 1
@@ -226,8 +227,9 @@ def headline_table(found: list[Group], names: Sequence[str], refs: dict[str, Ref
         "| env steps/s ÷ SAC's |",
         "|---|---|---|---|---|---|---|",
     ]
+    sac = {ref.name for ref in refs.values()}
     for group in found:
-        for name in [name for name in names if name in group.rows and name not in {ref.name for ref in refs.values()}]:
+        for name in [name for name in names if name in group.rows and name not in sac]:
             estimates, improvement = group.rows[name]
             tasks = int(np.sum(~np.isnan(estimates[0, : len(group.steps)])))
             lines.append(

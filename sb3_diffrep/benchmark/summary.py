@@ -168,6 +168,12 @@ def returns_at(runs: list[np.ndarray], step: int) -> np.ndarray:
     return np.array([np.interp(step, run["step"], run["eval_return_mean"]) for run in runs])
 
 
+def window_mean(run: np.ndarray, step: int, window: int) -> float:
+    """:return: The paper's statistic of one run at ``step``: the mean of its evaluations in ``(step - window, step]``"""
+    inside = (run["step"] > step - window) & (run["step"] <= step)
+    return float(run["eval_return_mean"][inside].mean())
+
+
 def _budget_table(runs_by_label: dict[str, list[np.ndarray]], read_at: Sequence[int] = (), window: int = 0) -> list[str]:
     """
     The return of every label at each label's budget, where the budgets differ, and at the ``read_at`` env steps: the
@@ -196,9 +202,7 @@ def _budget_table(runs_by_label: dict[str, list[np.ndarray]], read_at: Sequence[
                 cells.append("–")
                 continue
             values = returns_at(runs, step)
-            windowed = np.array(
-                [run["eval_return_mean"][(run["step"] > step - window) & (run["step"] <= step)].mean() for run in runs]
-            )
+            windowed = np.array([window_mean(run, step, window) for run in runs])
             cells.append(f"{values.mean():.1f} ± {values.std():.1f} / {windowed.mean():.1f} ± {windowed.std():.1f}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
@@ -209,7 +213,7 @@ def _row(
 ) -> str:
     """One label's row of the env table (``warmup``: env steps of the untrained policy, see the module docstring)."""
     final = np.array([run["eval_return_mean"][-1] for run in runs])
-    windowed = np.array([run["eval_return_mean"][run["step"] > run["step"][-1] - window].mean() for run in runs])
+    windowed = np.array([window_mean(run, run["step"][-1], window) for run in runs])
     auc = np.array([area_under_curve(run["step"], run["eval_return_mean"]) for run in runs])
     reach = "–"
     if sac_final is not None:
