@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import sb3_diffrep.benchmark.runner as resume_module
 from sb3_diffrep.benchmark import CSV_FIELDS, main, zoo_entry
@@ -208,6 +209,8 @@ def test_the_digest_is_that_of_the_recorded_identity(tmp_path):
         changed = {**record, key: {"other": "1"} if key == "settings" else "other"}
         assert run_digest(changed) != run_digest(record)
     assert run_digest({**record, "seed": 5, "sessions": [], "label_description": "x"}) == run_digest(record)
+    machine = record["sessions"][0]["machine"]  # the hardware is recorded per session, not part of the identity
+    assert machine["cpu_capability"] == torch.backends.cpu.get_cpu_capability() and machine["cores"] == os.cpu_count()
 
 
 def test_records_reader_names_the_file_and_orders_seeds(tmp_path):

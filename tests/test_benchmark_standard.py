@@ -180,8 +180,10 @@ def test_summary_area_steps_to_sac_final_and_wall_clock_curves(tmp_path):
     for seed in range(3):  # SAC's final IQM: 30
         write_run(tmp_path, "Pendulum-v1", "sac", seed, zip(steps, [10.0, 20.0, 30.0], [1, 2, 3], strict=True))
     session = {"commit": "abc123", "dirty": False, "from_step": 0}
-    info = {"finished": True, "algorithm": "x.Fast", "settings": {"batch_size": "256"}, "sessions": [session]}
+    machines = [{"cpu": "CPU A", "cpu_capability": "AVX2"}, {"cpu": None, "cpu_capability": "AVX512"}, None]
     for seed, curve in enumerate([[10.0, 31.0, 40.0], [10.0, 35.0, 50.0], [20.0, 30.0, 35.0]]):
+        sessions = [session | ({"machine": machines[seed]} if machines[seed] else {})]  # seed 2: an older record
+        info = {"finished": True, "algorithm": "x.Fast", "settings": {"batch_size": "256"}, "sessions": sessions}
         write_run(tmp_path, "Pendulum-v1", "fast", seed, zip(steps, curve, [2, 4, 6], strict=True), info)
     write_run(tmp_path, "Pendulum-v1", "slow", 0, zip(steps, [0.0, 5.0, 10.0], [3, 6, 9], strict=True))
     summary = summarize(tmp_path, ["Pendulum-v1"], ["sac", "fast", "slow"], window=1000)
@@ -191,7 +193,7 @@ def test_summary_area_steps_to_sac_final_and_wall_clock_curves(tmp_path):
     assert rows["sac"][1] == "3000" and rows["sac"][5] == "3000"
     assert rows["fast"][5] == "2000"  # IQM over seeds at 2000: 31 >= 30
     assert rows["slow"][5] == "not reached" and rows["slow"][4] == "5.0 ± 0.0"
-    assert "- **fast**: `x.Fast`, batch_size=256; commits: abc123" in summary
+    assert "- **fast**: `x.Fast`, batch_size=256; commits: abc123; CPUs: CPU A (AVX2), unknown (AVX512)\n" in summary
     # At equal wall-clock: sac ends at 3 s, fast at 6 s, slow at 9 s; fast at 3 s is halfway to its 2nd evaluation.
     assert "| algorithm | 3 s (sac) | 6 s (fast) | 9 s (slow) |" in summary
     wall = {cells[1].strip(): [cell.strip() for cell in cells[2:-1]] for cells in table if len(cells) == 6}

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import os
 import platform
 import resource
 import subprocess
@@ -156,6 +157,25 @@ def versions() -> dict[str, str | None]:
     return found
 
 
+def machine() -> dict[str, Any]:
+    """
+    The hardware a session ran on. Two machines with the same code, versions and seed may still differ in the last bits
+    of a float (their CPUs run other kernels), and an RL run grows such a difference into another run; the same code on
+    the same kind of CPU repeats a run bit for bit.
+
+    :return: ``{"cpu": the CPU's model name (or None), "cpu_capability": the instruction set torch's kernels use
+        (e.g. "AVX2"), "cores": logical cores, "platform": the OS and architecture}``
+    """
+    cpu = platform.processor() or None
+    with contextlib.suppress(OSError):  # Linux names the model in /proc/cpuinfo; platform.processor() is often empty
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    capability = th.backends.cpu.get_cpu_capability()
+    return {"cpu": cpu, "cpu_capability": capability, "cores": os.cpu_count(), "platform": platform.platform()}
+
+
 def read_record(path: Path) -> dict[str, Any]:
     """
     :param path: A run's ``seed<k>.json``
@@ -180,8 +200,8 @@ def write_record(path: Path, record: dict[str, Any]) -> None:
 class RunRecord:
     """
     A run's ``seed<k>.json``: its identity (:meth:`~sb3_diffrep.benchmark.spec.RunSpec.record`) and its sessions.
-    Every start appends one (its step, commit, dirty flag, torch threads, versions), so a run resumed on other code
-    says so; :meth:`end` marks it finished or stopped early.
+    Every start appends one (its step, commit, dirty flag, torch threads, versions, :func:`machine`), so a run resumed on
+    other code or another machine says so; :meth:`end` marks it finished or stopped early.
 
     :param path: The JSON file
     :param record: The run's identity
@@ -197,6 +217,7 @@ class RunRecord:
     def start(self, step: int) -> None:
         """Record a session starting at env step ``step`` (0, or the checkpoint it resumes from)."""
         session = {"from_step": step, **git_commit(), "torch_threads": th.get_num_threads(), "versions": versions()}
+        session["machine"] = machine()
         self.data["sessions"].append(session)
         self.data["commit"] = session["commit"]
         write_record(self.path, self.data)

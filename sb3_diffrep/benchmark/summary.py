@@ -258,7 +258,7 @@ def _wallclock_table(runs_by_label: dict[str, list[np.ndarray]]) -> list[str]:
 
 
 def _settings_section(infos_by_label: dict[str, list[dict[str, Any]]]) -> list[str]:
-    """Each label's effective settings and the commits of its runs (from ``seed<k>.json``)."""
+    """Each label's effective settings, the commits of its runs and the CPUs they ran on (from ``seed<k>.json``)."""
     lines = []
     for label, infos in infos_by_label.items():
         if not infos:
@@ -266,8 +266,13 @@ def _settings_section(infos_by_label: dict[str, list[dict[str, Any]]]) -> list[s
         commits = sorted(
             {f"{s['commit'] or 'unknown'}{' (dirty)' if s['dirty'] else ''}" for i in infos for s in i["sessions"]}
         )
+        # the machines of the sessions that recorded one (older records did not): the same commit and seed repeat a run
+        # bit for bit only on the same kind of CPU
+        recorded = [s["machine"] for i in infos for s in i["sessions"] if s.get("machine")]
+        cpus = sorted({f"{machine['cpu'] or 'unknown'} ({machine['cpu_capability']})" for machine in recorded})
         settings = ", ".join(f"{key}={value}" for key, value in infos[0]["settings"].items())
-        lines.append(f"- **{label}**: `{infos[0]['algorithm']}`, {settings}; commits: {', '.join(commits)}")
+        machines = f"; CPUs: {', '.join(cpus)}" if cpus else ""
+        lines.append(f"- **{label}**: `{infos[0]['algorithm']}`, {settings}; commits: {', '.join(commits)}{machines}")
     return ["", "Settings (seed 0's; every seed has the same) and commits:", "", *lines] if lines else []
 
 
