@@ -28,14 +28,14 @@ from sb3_diffrep.registry import DIFFREP_ALGORITHMS
 __all__ = ["build_parser", "main", "model_class"]
 
 
-def model_class(path: Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
+def model_class(path: str | Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
     """
     :param path: A saved model (``.zip``; the suffix may be left out, as for SB3's ``load``)
     :param algo: A key of :data:`~sb3_diffrep.registry.DIFFREP_ALGORITHMS`, or ``"auto"``: the algorithm whose policy
         class the file's policy is
     :return: The algorithm class that loads ``path``
-    :raises ValueError: With ``"auto"``: if ``path`` is missing, is no saved model, or is not a DiffRepSAC or
-        DiffRepCrossQ
+    :raises ValueError: With ``"auto"``: if ``path`` is missing, is no saved model, or is not a DiffRepSAC,
+        DiffRepCrossQ or DiffRepTD3
     """
     import zipfile
 
@@ -43,6 +43,7 @@ def model_class(path: Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
 
     if algo != "auto":
         return DIFFREP_ALGORITHMS[algo]
+    path = Path(path)
     if not path.is_file() and path.with_name(path.name + ".zip").is_file():
         path = path.with_name(path.name + ".zip")
     if not path.is_file():

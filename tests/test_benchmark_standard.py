@@ -40,6 +40,9 @@ def test_committed_runs_are_found_by_the_settings_of_today():
     full_grid = ("diffrep_sac", "sac", "crossq", "diffrep_sac_loop2024", "sac_loop2024", "diffrep_sac_psi_detached")
     assert all(task.done for task in standard if task.name in full_grid)
     assert all(task.done for task in standard if task.name in ("diffrep_td3", "td3") and task.env_id != "Ant-v5")
+    # the one-seed DiffRepCrossQ variants, run before their labels existed, are found under them
+    one_seed = ("diffrep_crossq_pretrain5k_rff32_int3", "diffrep_crossq_pretrain5k_e2e")
+    assert {task.name for task in standard if task.done and task.seed == 0 and task.env_id == "HalfCheetah-v5"} >= set(one_seed)
     assert sum(task.done for task in profile_tasks("quick", "--out", str(results / "quick"))) >= 12
     pomdp = profile_tasks("pomdp", "--out", str(results / "pomdp"))  # ran on b935576, migrated: today's digests
     assert all(task.done for task in pomdp if task.name in ("diffrep_sac", "sac")) and sum(task.done for task in pomdp) >= 30
@@ -67,7 +70,7 @@ def test_standard_profile_runs_and_budgets():
     expected = {(env, label): 50_000 for env in ENVS for label in sac_labels}
     crossq_labels = ("crossq", "diffrep_crossq", "diffrep_crossq_pretrain5k", "diffrep_crossq_pretrain5k_rff32_int3")
     expected |= {(env, label): 20_000 for env in ENVS for label in (*crossq_labels, "td3", "diffrep_td3")}
-    expected |= {("HalfCheetah-v5", "crossq_zoo"): 20_000}
+    expected |= {("HalfCheetah-v5", "crossq_zoo"): 20_000, ("HalfCheetah-v5", "diffrep_crossq_pretrain5k_e2e"): 20_000}
     assert budgets == expected
     tasks = standard_tasks()
     assert len(tasks) == 3 * len(expected) and {task.seed for task in tasks} == {0, 1, 2}

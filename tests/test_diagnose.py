@@ -210,3 +210,22 @@ def test_command_reads_a_diffrep_crossq_model(tmp_path):
     with pytest.raises(ValueError, match="could not read the saved model's class"):
         model_class(tmp_path / "not_a_model.zip")
     assert model_class(tmp_path / "sac.zip", "diffrep_crossq") is DiffRepCrossQ
+
+
+def test_command_reads_a_diffrep_td3_model(tmp_path):
+    """DiffRepTD3 through the command: its class read from the file (a str path as well as a Path), every section written."""
+    from sb3_diffrep import DiffRepTD3
+    from sb3_diffrep.diagnose import model_class
+
+    th.set_num_threads(1)
+    DiffRepTD3("MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs()).learn(200).save(tmp_path / "td3.zip")
+    assert model_class(tmp_path / "td3.zip") is DiffRepTD3
+    assert model_class(str(tmp_path / "td3")) is DiffRepTD3
+    sizes = [
+        "--transitions", "10", "--n-samples", "4", "--rollout-steps", "3", "--n-rollouts", "2", "--levels", "10",
+        "--q-states", "6", "--q-rollouts", "1", "--q-horizon", "5", "--no-progress", "--buffer-transitions", "50",
+    ]  # fmt: skip
+    argv = ["--model", str(tmp_path / "td3.zip"), "--env", "Pendulum-v1", "--out", str(tmp_path / "out"), *sizes]
+    assert main(argv) == 0
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "| Diff-SR samples (mean) |" in summary and "## Q-expressiveness probe" in summary and "| trained |" in summary

@@ -149,9 +149,19 @@ standard:
         policy_kwargs: {net_arch: {pi: [256, 256], qf: [1024, 1024]}, rff_dim: 32}
       description: "as diffrep_crossq_pretrain5k with 32 RFF features and ψ updated every 3rd gradient step: CrossQ's
         arithmetic per step (docs/perf-notes.md)"
+    diffrep_crossq_pretrain5k_e2e:
+      algo: diffrep_crossq
+      drop_policy_kwargs: [net_arch]
+      overrides:
+        representation_pretrain_steps: 5000
+        critic_trains_psi: true
+        policy_kwargs: {net_arch: {pi: [256, 256], qf: [1024, 1024]}}
+      description: "as diffrep_crossq_pretrain5k with the critic's TD gradient into ψ (critic_trains_psi=True): end to end
+        (#15)"
   budgets:
     {crossq: 20000, diffrep_crossq: 20000, diffrep_crossq_pretrain5k: 20000, diffrep_crossq_pretrain5k_rff32_int3: 20000,
-     td3: 20000, diffrep_td3: 20000, crossq_zoo: {HalfCheetah-v5: 20000}}
+     diffrep_crossq_pretrain5k_e2e: {HalfCheetah-v5: 20000}, td3: 20000, diffrep_td3: 20000,
+     crossq_zoo: {HalfCheetah-v5: 20000}}
 
 # The paper's budget (#40): 200K env steps, evaluation every 5K with 10 deterministic episodes, the paper's statistic
 # over the last 10K (Table 1; µLV-Rep's velocity-masked tasks). POMDP in the authors' setting: DiffRepSAC with the

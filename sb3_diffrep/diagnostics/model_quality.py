@@ -1,7 +1,7 @@
 """
-Quality of the learned one-step model ``s′ ~ P(·|s, a)`` of a :class:`~sb3_diffrep.DiffRepSAC` or
-:class:`~sb3_diffrep.DiffRepCrossQ` (issue #12, part 2), on **held-out** transitions: fresh rollouts of the trained
-policy in a separate env instance, never the replay buffer.
+Quality of the learned one-step model ``s′ ~ P(·|s, a)`` of a :class:`~sb3_diffrep.DiffRepSAC`,
+:class:`~sb3_diffrep.DiffRepCrossQ` or :class:`~sb3_diffrep.DiffRepTD3` (issue #12, part 2), on **held-out**
+transitions: fresh rollouts of the trained policy in a separate env instance, never the replay buffer.
 
 One step. For each held-out ``(s, a, s′)``, ``n_samples`` draws of the model's ``sample_next_observations``
 (:func:`~sb3_diffrep.common.model_sampling.sample_next_observations`) give the sample
@@ -209,7 +209,9 @@ def check_model_and_env(model: Any, env: gym.Env | None = None) -> None:
     representation = getattr(model, "representation", None)
     if getattr(representation, "score_head", None) is None:
         name = type(model).__name__
-        raise ValueError(f"The one-step model needs a DiffRepSAC or DiffRepCrossQ model (a score head), got {name}")
+        raise ValueError(
+            f"The one-step model needs a DiffRepSAC, DiffRepCrossQ or DiffRepTD3 model (a score head), got {name}"
+        )
     space = model.observation_space
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
         raise ValueError(f"The model-quality diagnostics need a vector Box observation space, the model has {space}")
@@ -368,7 +370,7 @@ def model_quality(
     One-step and open-loop quality of the learned model on held-out transitions, against the identity and linear
     baselines fitted on the replay buffer (see the module docstring).
 
-    :param model: A trained ``DiffRepSAC`` or ``DiffRepCrossQ`` with a replay buffer (vector Box observations)
+    :param model: A trained ``DiffRepSAC``, ``DiffRepCrossQ`` or ``DiffRepTD3`` with a replay buffer (vector Box observations)
     :param env: The held-out env: an env, an env id, or ``None`` (a new instance of the model's env id)
     :param n_transitions: Held-out one-step transitions (from ``n_transitions`` fresh episodes, each after
         ``U{0..50}`` policy steps, so that they cover more than the start distribution)

@@ -64,6 +64,8 @@ __all__ = [
 
 DEFAULT_EPSILONS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 FEATURE_CHOICES = ("head0", "all_heads")
+#: What the probe refuses a model without (the start of its error message).
+_NEEDS_RFF_CRITIC = "The probe needs a DiffRepSAC, DiffRepCrossQ or DiffRepTD3 model (a critic with RFF heads)"
 #: A policy for the rollouts: a batch of observations ``(n, ...)`` to a batch of env actions ``(n, dim(A))``.
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -240,7 +242,7 @@ def critic_features(policy: Any, observations: np.ndarray, actions: np.ndarray, 
     heads = getattr(critic, "q_networks", None)
     if critic is None or heads is None or not hasattr(critic, "head_input") or not all(hasattr(h, "features") for h in heads):
         name = type(policy).__name__
-        raise ValueError(f"The probe needs a DiffRepSAC or DiffRepCrossQ model (a critic with RFF heads); got {name}")
+        raise ValueError(f"{_NEEDS_RFF_CRITIC}; got {name}")
     obs_tensor, _ = policy.obs_to_tensor(observations)
     action_tensor = th.as_tensor(policy.scale_action(np.asarray(actions)), dtype=th.float32, device=policy.device)
     # Evaluation mode: batch-normalised heads (DiffRepCrossQ) use, and do not update, their running statistics.
@@ -261,7 +263,7 @@ def _untrained_policy(model: Any, seed: int) -> Any:
 def _check_model_and_env(model: Any, env: gym.Env) -> None:
     if not hasattr(model, "policy") or not hasattr(getattr(model.policy, "critic", None), "q_networks"):
         name = type(model).__name__
-        raise ValueError(f"The probe needs a DiffRepSAC or DiffRepCrossQ model (a critic with RFF heads), got {name}")
+        raise ValueError(f"{_NEEDS_RFF_CRITIC}, got {name}")
     if not isinstance(model.observation_space, spaces.Box) or len(model.observation_space.shape) != 1:
         raise ValueError(f"The probe needs a vector Box observation space, the model has {model.observation_space}")
     if env.observation_space != model.observation_space or env.action_space != model.action_space:
@@ -348,9 +350,9 @@ def q_expressiveness_probe(
     progress_bar: bool = True,
 ) -> ProbeResult:
     """
-    Run the Q-expressiveness probe (see the module docstring) on a trained ``DiffRepSAC`` or ``DiffRepCrossQ``.
+    Run the Q-expressiveness probe (see the module docstring) on a trained ``DiffRepSAC``, ``DiffRepCrossQ`` or ``DiffRepTD3``.
 
-    :param model: A trained ``DiffRepSAC`` or ``DiffRepCrossQ`` (vector Box observations, bounded Box actions)
+    :param model: A trained ``DiffRepSAC``, ``DiffRepCrossQ`` or ``DiffRepTD3`` (vector Box observations, bounded Box actions)
     :param env: Env id, or a callable building a fresh env; ``None``: the id of the model's env. An id is built with
         ``max_episode_steps = warmup_steps + horizon + 1`` so that no rollout is cut by the time limit
     :param n_states: Number of start pairs ``(s, a)``
