@@ -39,18 +39,15 @@ def model_class(path: str | Path, algo: str = "auto") -> type[DiffRepAlgorithm]:
     """
     import zipfile
 
-    from stable_baselines3.common.save_util import json_to_data
+    from sb3_diffrep.common.save_util import saved_data, zip_path
 
     if algo != "auto":
         return DIFFREP_ALGORITHMS[algo]
-    path = Path(path)
-    if not path.is_file() and path.with_name(path.name + ".zip").is_file():
-        path = path.with_name(path.name + ".zip")
+    path = zip_path(path)
     if not path.is_file():
         raise ValueError(f"--model {path}: no such file")
     try:
-        with zipfile.ZipFile(path) as archive:  # only the "data" entry: the parameters are read once, by load()
-            data = json_to_data(archive.read("data").decode()) if "data" in archive.namelist() else {}
+        data = saved_data(path)
     except (zipfile.BadZipFile, ImportError, ValueError) as error:
         raise ValueError(f"--model {path}: could not read the saved model's class ({error}); pass --algo") from error
     policy_class = data.get("policy_class")

@@ -20,6 +20,7 @@ Usage::
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import contextvars
 import os
@@ -309,13 +310,19 @@ def register() -> None:
     rl_zoo3.train.ExperimentManager = DiffRepExperimentManager  # type: ignore[misc]
 
 
-def _algo_of(args: Sequence[str]) -> str | None:
-    for i, arg in enumerate(args):
-        if arg == "--algo" and i + 1 < len(args):
-            return args[i + 1]
-        if arg.startswith("--algo="):
-            return arg.split("=", 1)[1]
-    return None
+def _zoo_option(args: Sequence[str], *names: str) -> str | None:
+    """
+    :param args: ``train`` arguments
+    :param names: The option strings of one of ``rl_zoo3.train``'s options, e.g. ``("-conf", "--conf-file")``
+    :return: Its value as the zoo's argparse reads it (``--conf x``, ``--conf-file=x`` and ``-conf=x`` alike), or ``None``
+    """
+    parser = argparse.ArgumentParser(add_help=False, exit_on_error=False)
+    parser.add_argument(*names, dest="value")
+    try:
+        known, _ = parser.parse_known_args(list(args))
+    except argparse.ArgumentError:  # e.g. the option without its value: the zoo's own parser reports it
+        return None
+    return known.value
 
 
 def with_default_config(args: Sequence[str]) -> list[str]:
@@ -325,9 +332,8 @@ def with_default_config(args: Sequence[str]) -> list[str]:
         (``diffrep_sac``, ``diffrep_crossq``, ``diffrep_td3``) and comes without a config
     """
     args = list(args)
-    has_config = any(arg in ("-conf", "--conf-file") or arg.startswith("--conf-file=") for arg in args)
-    algo = _algo_of(args)
-    if algo in ALGORITHMS and not has_config:
+    algo = _zoo_option(args, "--algo")
+    if algo in ALGORITHMS and _zoo_option(args, "-conf", "--conf-file") is None:
         args += ["--conf-file", str(shipped_config_path(algo))]
     return args
 
@@ -424,7 +430,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     command, args = argv[0], argv[1:]
     register()
     if command == "train":
-        algo = _algo_of(args)
+        algo = _zoo_option(args, "--algo")
         if algo not in HYPERPARAMS_SAMPLER and any(arg in ("-optimize", "--optimize-hyperparameters") for arg in args):
             raise SystemExit(f"-optimize: no hyperparameter sampler for --algo {algo} (rl_zoo3 has none for CrossQ either)")
         _run_function(rl_zoo3.train.train, "train", with_default_config(args))

@@ -181,7 +181,15 @@ def test_seed_option_runs_exactly_those_seeds_and_summarize_rebuilds_the_summary
     [
         (["--see", "1"], "unrecognized arguments: --see"),  # no abbreviation of --seeds
         (["--seed", "1", "--seeds", "2"], "not both"),
-        (["--seed", "-1"], "seeds >= 0"),
+        (["--seed", "-1"], "argument --seed: expected an int >= 0, got -1"),
+        # a zero fell back to the profile's value (--steps 0 trained the default 100K), a negative one failed late
+        (["--steps", "0", "--algos", "sac"], "argument --steps: expected an int >= 1, got 0"),
+        (["--seeds", "0", "--algos", "sac"], "argument --seeds: expected an int >= 1, got 0"),
+        (["--eval-freq", "0"], "argument --eval-freq: expected an int >= 1, got 0"),
+        (["--eval-episodes", "0"], "argument --eval-episodes: expected an int >= 1, got 0"),
+        (["--window", "0"], "argument --window: expected an int >= 1, got 0"),
+        (["--checkpoint-freq", "-5"], "argument --checkpoint-freq: expected an int >= 0, got -5"),
+        (["--jobs", "two"], "argument --jobs: expected an int >= 1, got 'two'"),
         (["--summarize"], "no runs"),
         (["--algos", "sac", "sac"], "gives the label(s) ['sac'] twice"),  # was: "--diffrep-name ... of a baseline"
         (["--algos", "diffrep_sac", "sac", "--diffrep-name", "sac"], "--diffrep-name 'sac' is also a baseline's label"),

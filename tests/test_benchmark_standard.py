@@ -42,7 +42,8 @@ def test_committed_runs_are_found_by_the_settings_of_today():
     assert all(task.done for task in standard if task.name in ("diffrep_td3", "td3") and task.env_id != "Ant-v5")
     # the one-seed DiffRepCrossQ variants, run before their labels existed, are found under them
     one_seed = ("diffrep_crossq_pretrain5k_rff32_int3", "diffrep_crossq_pretrain5k_e2e")
-    assert {task.name for task in standard if task.done and task.seed == 0 and task.env_id == "HalfCheetah-v5"} >= set(one_seed)
+    on_record = {task.name for task in standard if task.done and task.seed == 0 and task.env_id == "HalfCheetah-v5"}
+    assert on_record >= set(one_seed)
     assert sum(task.done for task in profile_tasks("quick", "--out", str(results / "quick"))) >= 12
     pomdp = profile_tasks("pomdp", "--out", str(results / "pomdp"))  # ran on b935576, migrated: today's digests
     assert all(task.done for task in pomdp if task.name in ("diffrep_sac", "sac")) and sum(task.done for task in pomdp) >= 30

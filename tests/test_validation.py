@@ -1,5 +1,7 @@
 """Invalid settings fail at construction with an error naming the parameter."""
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -88,11 +90,33 @@ class _OtherNStepBuffer(NStepReplayBuffer):
         (dict(encoder_tau=2.0), "encoder_tau"),
         (dict(policy_kwargs=dict(reward_head=False)), "reward_head"),
         (dict(reward_coef=0.0, policy_kwargs=dict(reward_head=True)), "reward_head"),
+        # a truthy string built the LayerNorms ("False" included)
+        (dict(policy_kwargs=dict(layer_norm="False")), r"policy_kwargs\['layer_norm'\] must be a bool, got 'False'"),
+        (dict(policy_kwargs=dict(actor_layer_norm="no")), r"policy_kwargs\['actor_layer_norm'\] must be a bool"),
+        (dict(policy_kwargs=dict(actor_ortho_init=1)), r"policy_kwargs\['actor_ortho_init'\] must be a bool"),
+        # a zero failed at the first gradient step (a modulo by zero; an empty batch's NaN score loss)
+        (dict(target_update_interval=0), "target_update_interval must be an int > 0, got 0"),
+        (dict(batch_size=0), "batch_size must be an int > 0, got 0"),
     ],
 )
 def test_invalid_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(**kwargs))
+
+
+@pytest.mark.parametrize(
+    "algorithm, kwargs, match",
+    [
+        (DiffRepTD3, dict(policy_delay=0), "policy_delay must be an int > 0, got 0"),
+        (DiffRepTD3, dict(batch_size=0), "batch_size must be an int > 0, got 0"),
+        (DiffRepTD3, dict(policy_kwargs=dict(layer_norm=1)), r"policy_kwargs\['layer_norm'\] must be a bool"),
+        (DiffRepCrossQ, dict(batch_size=0), "batch_size must be an int > 0, got 0"),
+        (DiffRepCrossQ, dict(policy_delay=0), "policy_delay must be an int >= 1"),
+    ],
+)
+def test_invalid_settings_of_the_other_algorithms(algorithm, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        algorithm("MlpPolicy", "Pendulum-v1", **tiny_kwargs(**kwargs))
 
 
 def test_discrete_actions_rejected():
@@ -262,6 +286,47 @@ def test_a_load_override_that_cannot_act_is_refused_as_the_constructor_refuses_i
     if algorithm is not DiffRepCrossQ:  # where ψ̄ exists the override acts, and is kept
         algorithm("MlpPolicy", "Pendulum-v1", **tiny_kwargs(psi_target_mode="ema_next")).save(tmp_path / "ema.zip")
         assert algorithm.load(tmp_path / "ema.zip", psi_tau=0.3).psi_tau == 0.3
+
+
+@pytest.mark.parametrize(
+    "saved, override",
+    [
+        (dict(), dict(psi_target_mode="ema_next")),  # ψ̄ was not built: the target would read the online ψ
+        (dict(psi_target_mode="ema_next"), dict(psi_target_mode="online")),  # ψ̄ built and saved, then left unused
+        (dict(), dict(variant="spectral2025")),  # the variant's settings are resolved at construction only
+        (dict(reward_coef=0.0), dict(reward_coef=0.5)),  # no reward head to train
+        (dict(), dict(ucb_coef=1.0)),  # no bonus in the saved state (SB3 failed with KeyError: 'policy.optimizer')
+        (dict(ucb_coef=1.0), dict(ucb_coef=0.0)),  # a saved bonus without a module (AttributeError)
+    ],
+)
+def test_a_load_override_that_needs_other_modules_is_refused_naming_it(saved, override, tmp_path):
+    DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(**saved)).save(tmp_path / "model.zip")
+    ((name, value),) = override.items()
+    with pytest.raises(ValueError, match=rf"^DiffRepSAC.load: {name}={value!r} cannot be set on load: it decides"):
+        DiffRepSAC.load(tmp_path / "model.zip", **override)
+    with open(tmp_path / "model.zip", "rb") as file:  # a file object as well, left where it was
+        with pytest.raises(ValueError, match=rf"^DiffRepSAC.load: {name}="):
+            DiffRepSAC.load(file, **override)
+        assert file.tell() == 0
+
+
+def test_load_overrides_that_keep_the_modules_act_and_are_validated(tmp_path):
+    DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(ucb_coef=1.0)).save(tmp_path / "model")
+    loaded = DiffRepSAC.load(tmp_path / "model", ucb_coef=0.5, reward_coef=0.0, psi_target_mode="online")
+    assert (loaded.ucb_coef, loaded.reward_coef, loaded.ucb_bonus is not None) == (0.5, 0.0, True)
+    # the constructor's validation, which load skipped (representation_updates=-1 silently stopped ψ's updates)
+    for override, message in [
+        (dict(representation_updates=-1), "representation_updates must be an int >= 0, got -1"),
+        (dict(representation_interval=0), "representation_interval must be an int >= 1"),
+        (dict(exploration_epsilon=5.0), "exploration_epsilon must be a float in [0, 1], got 5.0"),
+        (dict(check_finite="yes"), "check_finite must be a bool, got 'yes'"),
+        (dict(ucb_coef="high"), "ucb_coef"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(message)):
+            DiffRepSAC.load(tmp_path / "model", **override)
+    DiffRepSAC("MlpPolicy", "Pendulum-v1", **tiny_kwargs(psi_target_mode="ema")).save(tmp_path / "ema")
+    with pytest.raises(ValueError, match="critic_trains_psi=True cannot be combined with psi_target_mode='ema'"):
+        DiffRepSAC.load(tmp_path / "ema", critic_trains_psi=True)
 
 
 # --- issue #39: one place reads the Diff-SR arguments and makes the env ----------------------------------------------

@@ -49,6 +49,10 @@ def test_default_config_injection():
     assert args[-2:] == ["--conf-file", str(shipped_config_path())]
     assert with_default_config(["--algo", "sac"]) == ["--algo", "sac"]
     assert with_default_config(["--algo", ALGO_NAME, "-conf", "x.yml"]) == ["--algo", ALGO_NAME, "-conf", "x.yml"]
+    # every form the zoo's argparse reads as a config of the user's own (the shipped one replaced them before)
+    for config in (["-conf=x.yml"], ["--conf", "x.yml"], ["--conf-file=x.yml"], ["--conf-f", "x.yml"]):
+        assert with_default_config(["--algo=" + ALGO_NAME, *config]) == ["--algo=" + ALGO_NAME, *config]
+    assert with_default_config(["--al", "diffrep_td3"])[-1] == str(shipped_config_path("diffrep_td3"))
 
 
 def test_train_continue_enjoy(in_tmp):

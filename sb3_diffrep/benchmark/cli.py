@@ -29,6 +29,7 @@ import argparse
 import dataclasses
 from functools import partial
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import torch as th
@@ -43,6 +44,22 @@ from sb3_diffrep.registry import ALGORITHMS
 #: Budget of an env that is not in the profile, when --steps is not given.
 _DEFAULT_STEPS = 100_000
 
+
+def _count(minimum: int) -> Callable[[str], int]:
+    """:return: An argparse ``type``: an int ``>= minimum``, or an error that says so"""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an int >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an int >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
 #: The options: flag → ``add_argument`` keywords.
 _OPTIONS: dict[str, dict[str, Any]] = {
     "--profile": dict(help=f"a campaign: envs, labels, budgets, seeds, evaluation (shipped: {', '.join(PROFILES)})"),
@@ -50,19 +67,19 @@ _OPTIONS: dict[str, dict[str, Any]] = {
     "--algos": dict(nargs="+", choices=list(ALGORITHMS), help="algorithms, each with its own zoo entry (ad-hoc labels)"),
     "--labels": dict(nargs="+", help="a subset of the profile's labels (--profile standard)"),
     "--envs": dict(nargs="+"),
-    "--steps": dict(type=int, help="env steps per run (overrides the profile's budgets)"),
-    "--seeds": dict(type=int, help="number of seeds (0 .. K-1)"),
-    "--seed": dict(type=int, nargs="+", metavar="S", help="exactly these seeds (a campaign split across machines)"),
+    "--steps": dict(type=_count(1), help="env steps per run (overrides the profile's budgets)"),
+    "--seeds": dict(type=_count(1), help="number of seeds (0 .. K-1)"),
+    "--seed": dict(type=_count(0), nargs="+", metavar="S", help="exactly these seeds (a campaign split across machines)"),
     "--summarize": dict(action="store_true", help="write summary.md, overview.md and the figures of --out from its runs only"),
     "--reference": dict(
         type=Path, metavar="DIR", help="fully observed tasks' results: the summary adds the price of partial observability"
     ),
-    "--eval-freq": dict(type=int),
-    "--eval-episodes": dict(type=int),
-    "--window": dict(type=int, help="env steps of the final window of the paper's statistic"),
+    "--eval-freq": dict(type=_count(1)),
+    "--eval-episodes": dict(type=_count(1)),
+    "--window": dict(type=_count(1), help="env steps of the final window of the paper's statistic"),
     "--out": dict(default="benchmark_results"),
-    "--threads": dict(type=int, default=0, help="torch threads (0: torch's default; in worker processes: 1)"),
-    "--jobs": dict(type=int, default=1, help="runs at a time, each in its own worker process"),
+    "--threads": dict(type=_count(0), default=0, help="torch threads (0: torch's default; in worker processes: 1)"),
+    "--jobs": dict(type=_count(1), default=1, help="runs at a time, each in its own worker process"),
     "--executor": dict(
         choices=EXECUTORS,
         default="process",
@@ -71,7 +88,7 @@ _OPTIONS: dict[str, dict[str, Any]] = {
     ),
     "--scheduler": dict(help="with --executor dask: the address (or scheduler file) of a running cluster"),
     "--device": dict(choices=("auto", "cpu", "cuda"), default="auto", help="torch device of every run"),
-    "--checkpoint-freq": dict(type=int, default=5000, help="env steps between run checkpoints (0: none)"),
+    "--checkpoint-freq": dict(type=_count(0), default=5000, help="env steps between run checkpoints (0: none)"),
     "--checkpoint-dir": dict(help="folder of the run checkpoints (default: <out>/checkpoints)"),
     # Ad-hoc labels (--algos): their names and their arguments over the entries.
     "--diffrep-kwargs": dict(
@@ -146,7 +163,8 @@ def plan_runs(args: argparse.Namespace, profile: Profile, labels: dict[str, Labe
     out = Path(args.out)
     checkpoints = Path(args.checkpoint_dir) if args.checkpoint_dir else out / "checkpoints"
     seeds = list(dict.fromkeys(args.seed)) if args.seed else list(range(profile.seeds if args.seeds is None else args.seeds))
-    eval_freq, eval_episodes = args.eval_freq or profile.eval_freq, args.eval_episodes or profile.eval_episodes
+    eval_freq = profile.eval_freq if args.eval_freq is None else args.eval_freq
+    eval_episodes = profile.eval_episodes if args.eval_episodes is None else args.eval_episodes
     spec = partial(RunSpec, eval_freq=eval_freq, eval_episodes=eval_episodes, out=out, checkpoint_root=checkpoints)
     spec = partial(spec, checkpoint_freq=args.checkpoint_freq, device=args.device)
     specs = []
@@ -155,7 +173,7 @@ def plan_runs(args: argparse.Namespace, profile: Profile, labels: dict[str, Labe
             budget = profile.budget(name, env_id) if env_id in profile.envs else _DEFAULT_STEPS
             if budget is None:  # the label does not run on this env of the profile
                 continue
-            budget = args.steps or budget
+            budget = budget if args.steps is None else args.steps
             try:
                 settings = run_settings(label, env_id, budget)
             except Exception as error:
@@ -192,9 +210,8 @@ def main(argv: list[str] | None = None) -> None:
     profile = profiles[args.profile] if args.profile else AD_HOC_PROFILE
     if args.seed is not None and args.seeds is not None:
         parser.error("give --seed S [S ...] (these seeds) or --seeds K (0 .. K-1), not both")
-    if args.seed is not None and any(seed < 0 for seed in args.seed):
-        parser.error(f"--seed takes seeds >= 0, got {args.seed}")
-    out, window, first = Path(args.out), args.window or profile.window, list(profile.labels or profile.algos)
+    window = profile.window if args.window is None else args.window
+    out, first = Path(args.out), list(profile.labels or profile.algos)
     if args.summarize:
         envs = [env for env in envs_on_record(out, [], list(profile.envs)) if not args.envs or env in args.envs]
         if not envs:
@@ -207,10 +224,11 @@ def main(argv: list[str] | None = None) -> None:
     labels = select_labels(args, profile, parser)
     specs = plan_runs(args, profile, labels)
     problems = run_all(specs, make_executor(args, parser))
-    # Every env and label on record in the folder, the profile's in its order: a command on a subset keeps the rest.
-    envs = envs_on_record(out, [spec.env_id for spec in specs], list(profile.envs))
-    print(
-        summarize(out, envs, list(dict.fromkeys([*(profile.labels or {}), *labels])), window, args.reference, profile.read_at)
-    )
+    # Every env with a finished run in the folder, the profile's in its order: a command on a subset keeps the rest
+    # (an env whose runs all failed has nothing to summarise).
+    envs = envs_on_record(out, [], list(profile.envs))
+    if envs:
+        labels_in_order = list(dict.fromkeys([*(profile.labels or {}), *labels]))
+        print(summarize(out, envs, labels_in_order, window, args.reference, profile.read_at))
     if problems:
         raise SystemExit(f"{len(problems)} run(s) did not finish:\n" + "\n".join(problems))

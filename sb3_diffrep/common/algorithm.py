@@ -28,7 +28,7 @@ import io
 import math
 import pathlib
 from collections import defaultdict
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any, ClassVar, TypeVar, cast
 
@@ -46,8 +46,9 @@ from torch.nn import functional as F
 from sb3_diffrep.common import model_sampling
 from sb3_diffrep.common.buffers import read_one_step, sample_as
 from sb3_diffrep.common.noise_schedules import NoiseSchedule
-from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin
+from sb3_diffrep.common.policies import DiffRepRepresentation, PsiCritic, RepresentationPolicyMixin, check_psi_routing
 from sb3_diffrep.common.representation_learner import RepresentationLearner
+from sb3_diffrep.common.save_util import saved_attributes
 from sb3_diffrep.common.settings import (
     POLICY_SETTINGS,
     RENAMED_SETTINGS,
@@ -57,10 +58,33 @@ from sb3_diffrep.common.settings import (
     upgrade_setting_names,
 )
 from sb3_diffrep.common.validation import check_action_space, check_bool, check_supported
+from sb3_diffrep.common.variants import LIBRARY_DEFAULTS
 
 __all__ = ["DiffRepAlgorithm", "FiniteCheckingBuffer", "StepInputs", "frozen"]
 
 SelfDiffRepAlgorithm = TypeVar("SelfDiffRepAlgorithm", bound="DiffRepAlgorithm")
+
+
+def _positive(value: Any) -> bool | None:
+    """:return: Whether a number is > 0 (``None`` for anything else: its validation names it)"""
+    return value > 0 if isinstance(value, int | float) and not isinstance(value, bool) else None
+
+
+#: The settings that decide which modules a model is built with, each with the test that a load override of it needs
+#: the saved model's modules (saved value, given value -> bool) and what it decides: ``load`` refuses the others, whose
+#: saved parameters would not fit (or would sit unused) in the modules they ask for.
+BUILT_SETTINGS: dict[str, tuple[Callable[[Any, Any], bool], str]] = {
+    "variant": (lambda saved, given: saved == given, "every setting at construction (override the settings themselves)"),
+    "psi_target_mode": (lambda saved, given: saved == given, "whether the critic holds a Polyak copy ψ̄ of ψ"),
+    "ucb_coef": (
+        lambda saved, given: _positive(saved) == _positive(given) or _positive(given) is None,
+        "whether the critic has the UCB bonus (ucb_coef > 0)",
+    ),
+    "reward_coef": (
+        lambda saved, given: bool(_positive(saved) or not _positive(given)),
+        "whether the reward head is built (reward_coef > 0)",
+    ),
+}
 
 
 @contextmanager
@@ -668,7 +692,9 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         another algorithm (its policy class not one this algorithm can use) is refused, naming the algorithm it
         belongs to, before anything is built (:meth:`_check_policy`, which the constructor calls); an override in
         ``kwargs`` that cannot act on the loaded model (:attr:`unsupported_settings`, :meth:`_inactive_settings`) is
-        refused as the constructor refuses it.
+        refused as the constructor refuses it, and so is one that would need other modules than the saved model's
+        (:data:`BUILT_SETTINGS`: ``variant``, ``psi_target_mode``, turning the UCB bonus or the reward head on); the
+        overridden settings are validated as the constructor validates them.
 
         :param path: Path (or file object) of the saved model
         :param env: The environment to attach: a Gym env, a VecEnv, an env id or None
@@ -682,6 +708,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         if isinstance(env, str):
             env = maybe_make_env(env, verbose=0)
         kwargs = upgrade_setting_names(kwargs, stacklevel=3)
+        cls._check_load_overrides(saved_attributes(path), kwargs)
         for old, new in RENAMED_SETTINGS.items():  # over a 0.2 model's saved old name, which _setup_model maps
             if new in kwargs:
                 kwargs[old] = kwargs[new]
@@ -697,4 +724,28 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         # An override the loaded model cannot act on is refused as the constructor refuses it (e.g. psi_tau without ψ̄)
         refused = {**model.unsupported_settings, **model._inactive_settings()}
         check_supported(cls.__name__, {key: value for key, value in kwargs.items() if key in refused}, refused)
+        if hasattr(model, "psi_target_mode") and ("critic_trains_psi" in kwargs or "psi_target_mode" in kwargs):
+            check_psi_routing(model.psi_target_mode, model.critic_trains_psi)  # the pair, as the policy checks it
         return model
+
+    @classmethod
+    def _check_load_overrides(cls, saved: Mapping[str, Any], overrides: Mapping[str, Any]) -> None:
+        """
+        Before anything is built: validate the Diff-SR settings among ``load``'s overrides as the constructor does, and
+        refuse one that would need other modules than the saved model's (:data:`BUILT_SETTINGS`).
+
+        :param saved: The saved model's plain attributes (:func:`~sb3_diffrep.common.save_util.saved_attributes`)
+        :param overrides: The overrides given to ``load``
+        """
+        names = [field.name for field in dataclasses.fields(DiffRepSettings)]
+        given = {name: overrides[name] for name in names if name in overrides and overrides[name] is not None}
+        if given:
+            DiffRepSettings(**{**{name: LIBRARY_DEFAULTS[name] for name in names}, **given})
+        if "check_finite" in overrides:
+            check_bool("check_finite", overrides["check_finite"])
+        for name, (same_modules, decides) in BUILT_SETTINGS.items():
+            if name in overrides and name in saved and not same_modules(saved[name], overrides[name]):
+                raise ValueError(
+                    f"{cls.__name__}.load: {name}={overrides[name]!r} cannot be set on load: it decides {decides}, and the "
+                    f"saved model was built with {name}={saved[name]!r}; build a new model to change it"
+                )

@@ -298,7 +298,7 @@ class RepresentationPolicyMixin:
             "policy_kwargs['score_net_arch']", [512] if score_net_arch is None else score_net_arch
         )
         self.rff_dim = check_positive_int("policy_kwargs['rff_dim']", psi_dim if rff_dim is None else rff_dim)
-        self.rff_kind, self.layer_norm = rff_kind, bool(layer_norm)
+        self.rff_kind, self.layer_norm = rff_kind, check_bool("policy_kwargs['layer_norm']", layer_norm)
         self.representation_activation_fn = representation_activation_fn
         self.score_model, self.noise_embedding, self.noise_embedding_dim = score_model, noise_embedding, noise_embedding_dim
         self.reward_head = bool(reward_head)

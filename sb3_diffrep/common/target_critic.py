@@ -26,7 +26,7 @@ from sb3_diffrep.common.losses import orthonormality_regularizer
 from sb3_diffrep.common.policies import DiffRepCritic, PsiNetwork, TargetCriticPolicyMixin
 from sb3_diffrep.common.rff import RFFHead
 from sb3_diffrep.common.settings import DiffRepSettings
-from sb3_diffrep.common.validation import check_fraction, check_supported
+from sb3_diffrep.common.validation import check_fraction, check_positive_int, check_supported
 
 __all__ = ["TARGET_CRITIC_DEFAULTS", "TargetCriticAlgorithm"]
 
@@ -117,6 +117,9 @@ class TargetCriticAlgorithm(DiffRepAlgorithm):
         # The user called the algorithm's constructor, which called this.
         settings, policy_kwargs = self._resolve_settings(variant, diffrep_kwargs, policy_kwargs, stacklevel=4)
         env = self._checked_env(policy, env, verbose)
+        for name in ("batch_size", "target_update_interval", "policy_delay"):  # 0: no sample, or a modulo by 0, at step 1
+            if name in sb3_kwargs:
+                check_positive_int(name, sb3_kwargs[name])
         sb3_init: Any = super().__init__  # the SB3 algorithm's after this core in the bases (SAC's, TD3's)
         sb3_init(policy, env, policy_kwargs=policy_kwargs, verbose=verbose, _init_setup_model=False, **sb3_kwargs)
         self.variant = variant

@@ -66,9 +66,9 @@ def check_action_space(action_space: spaces.Space, algorithm: str) -> spaces.Box
 
 def check_positive_int(name: str, value: Any) -> int:
     """:return: ``value``, if it is an int ``> 0``; raise a ``ValueError`` naming ``name`` otherwise"""
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
         raise ValueError(f"{name} must be an int > 0, got {value!r}")
-    return value
+    return int(value)
 
 
 def check_arch(name: str, value: Any, allow_empty: bool = True) -> list[int]:

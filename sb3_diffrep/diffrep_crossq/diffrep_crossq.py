@@ -36,7 +36,7 @@ from typing_extensions import Unpack
 from sb3_diffrep.common.algorithm import DiffRepAlgorithm, StepInputs
 from sb3_diffrep.common.policies import DiffRepRepresentation
 from sb3_diffrep.common.settings import DiffRepKwargs
-from sb3_diffrep.common.validation import check_bool
+from sb3_diffrep.common.validation import check_bool, check_positive_int
 from sb3_diffrep.diffrep_crossq.policies import DiffRepCrossQCritic, DiffRepCrossQPolicy, MlpPolicy, check_observation_space
 
 #: Diff-SR settings of DiffRepSAC that DiffRepCrossQ fixes, with the value it uses (its
@@ -195,6 +195,7 @@ class DiffRepCrossQ(DiffRepAlgorithm, CrossQ):
         checked_env = self._checked_env(policy, env, verbose)
         if isinstance(policy_delay, bool) or not isinstance(policy_delay, int | np.integer) or policy_delay < 1:
             raise ValueError(f"policy_delay must be an int >= 1 (1: the actor updates at every step), got {policy_delay!r}")
+        check_positive_int("batch_size", batch_size)
         super().__init__(
             policy,
             checked_env,  # type: ignore[arg-type]  # None: a model being loaded (as SB3 passes it)

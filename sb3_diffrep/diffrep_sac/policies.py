@@ -201,7 +201,8 @@ class DiffRepSACPolicy(TargetCriticPolicyMixin, SACPolicy):  # type: ignore[misc
     ):
         check_bool("policy_kwargs['share_features_extractor']", share_features_extractor)
         self.actor_log_std_bounds = actor_log_std_bounds
-        self.actor_layer_norm, self.actor_ortho_init = actor_layer_norm, actor_ortho_init
+        self.actor_layer_norm = check_bool("policy_kwargs['actor_layer_norm']", actor_layer_norm)
+        self.actor_ortho_init = check_bool("policy_kwargs['actor_ortho_init']", actor_ortho_init)
         super().__init__(
             observation_space,
             action_space,
