@@ -184,8 +184,6 @@ def plan_runs(args: argparse.Namespace, profile: Profile, labels: dict[str, Labe
 
 def make_executor(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Executor:
     """:return: The executor that ``--executor``, ``--scheduler``, ``--jobs`` and ``--threads`` choose"""
-    if args.jobs < 1:
-        parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.executor == "dask":
         return DaskExecutor(args.jobs, args.threads or 1, args.scheduler)
     if args.scheduler is not None:
