@@ -15,6 +15,11 @@ from tests.helpers import tiny_kwargs
 from tests.linear_gaussian_env import A, B, NOISE_STD, LinearGaussianEnv
 
 TINY_SIZES = dict(n_transitions=12, n_samples=8, rollout_steps=3, n_rollouts=2, steps=10, progress_bar=False)
+# Small sizes as options of the command (the probe's too), for a model of tiny_kwargs.
+COMMAND_SIZES = [
+    "--transitions", "10", "--n-samples", "4", "--rollout-steps", "3", "--n-rollouts", "2", "--levels", "10",
+    "--q-states", "6", "--q-rollouts", "1", "--q-horizon", "5", "--no-progress", "--buffer-transitions", "50",
+]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -88,10 +93,7 @@ def test_model_quality_errors(pendulum_model):
 def test_command_writes_summary_and_figures(pendulum_model, tmp_path):
     pendulum_model.save(tmp_path / "model.zip")
     pendulum_model.save_replay_buffer(tmp_path / "buffer.pkl")
-    sizes = [
-        "--transitions", "10", "--n-samples", "4", "--rollout-steps", "3", "--n-rollouts", "2", "--levels", "10",
-        "--q-states", "6", "--q-rollouts", "1", "--q-horizon", "5", "--no-progress",
-    ]  # fmt: skip
+    sizes = COMMAND_SIZES[:-2]  # the replay buffer given
     base = ["--model", str(tmp_path / "model.zip"), "--env", "Pendulum-v1"]
     assert main([*base, "--out", str(tmp_path / "out"), "--replay-buffer", str(tmp_path / "buffer.pkl"), *sizes]) == 0
     files = {"summary.md", "diagnostics_next_state_scatter.png", "diagnostics_scores.png", "diagnostics_rollout.png"}
@@ -181,11 +183,7 @@ def test_command_reads_a_diffrep_crossq_model(tmp_path):
     model.save(tmp_path / "crossq.zip")
     assert model_class(tmp_path / "crossq.zip") is DiffRepCrossQ
     assert model_class(tmp_path / "crossq") is DiffRepCrossQ  # the suffix may be left out, as for SB3's load
-    sizes = [
-        "--transitions", "10", "--n-samples", "4", "--rollout-steps", "3", "--n-rollouts", "2", "--levels", "10",
-        "--q-states", "6", "--q-rollouts", "1", "--q-horizon", "5", "--no-progress", "--buffer-transitions", "50",
-    ]  # fmt: skip
-    argv = ["--model", str(tmp_path / "crossq.zip"), "--env", "Pendulum-v1", "--out", str(tmp_path / "out"), *sizes]
+    argv = ["--model", str(tmp_path / "crossq.zip"), "--env", "Pendulum-v1", "--out", str(tmp_path / "out"), *COMMAND_SIZES]
     assert main(argv) == 0
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "| trained |" in summary and "no replay buffer given" in summary
@@ -221,11 +219,7 @@ def test_command_reads_a_diffrep_td3_model(tmp_path):
     DiffRepTD3("MlpPolicy", "Pendulum-v1", seed=0, **tiny_kwargs()).learn(200).save(tmp_path / "td3.zip")
     assert model_class(tmp_path / "td3.zip") is DiffRepTD3
     assert model_class(str(tmp_path / "td3")) is DiffRepTD3
-    sizes = [
-        "--transitions", "10", "--n-samples", "4", "--rollout-steps", "3", "--n-rollouts", "2", "--levels", "10",
-        "--q-states", "6", "--q-rollouts", "1", "--q-horizon", "5", "--no-progress", "--buffer-transitions", "50",
-    ]  # fmt: skip
-    argv = ["--model", str(tmp_path / "td3.zip"), "--env", "Pendulum-v1", "--out", str(tmp_path / "out"), *sizes]
+    argv = ["--model", str(tmp_path / "td3.zip"), "--env", "Pendulum-v1", "--out", str(tmp_path / "out"), *COMMAND_SIZES]
     assert main(argv) == 0
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "| Diff-SR samples (mean) |" in summary and "## Q-expressiveness probe" in summary and "| trained |" in summary
