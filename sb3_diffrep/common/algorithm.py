@@ -693,7 +693,7 @@ class DiffRepAlgorithm(OffPolicyAlgorithm):
         belongs to, before anything is built (:meth:`_check_policy`, which the constructor calls); an override in
         ``kwargs`` that cannot act on the loaded model (:attr:`unsupported_settings`, :meth:`_inactive_settings`) is
         refused as the constructor refuses it, and so is one that would need other modules than the saved model's
-        (:data:`BUILT_SETTINGS`: ``variant``, ``psi_target_mode``, turning the UCB bonus or the reward head on); the
+        (:data:`BUILT_SETTINGS`: ``variant``, ``psi_target_mode``, the UCB bonus on or off, the reward head on); the
         overridden settings are validated as the constructor validates them.
 
         :param path: Path (or file object) of the saved model
