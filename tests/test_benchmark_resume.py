@@ -24,6 +24,7 @@ from tests.helpers import TINY_POLICY_KWARGS, run_folder
 EVAL_COLUMNS = ["step", "eval_return_mean", "eval_return_std"]
 TINY_DIFFREP = repr(dict(policy_kwargs=TINY_POLICY_KWARGS, batch_size=32, n_noise_levels=100))
 TINY_BASELINE = "dict(policy_kwargs=dict(net_arch=[16]), batch_size=32)"
+KILL_WAIT_S = 600  # the child imports torch and MuJoCo and trains 200 steps: minutes on a loaded 2-core machine
 
 
 def evaluations(out: Path, label: str, seed: int = 0, env_id: str = "Pendulum-v1") -> list[tuple[float, ...]]:
@@ -51,9 +52,12 @@ def test_run_killed_by_sigkill_resumes_with_the_same_evaluations(tmp_path):
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     checkpoint = run_folder(tmp_path / "uninterrupted" / "runs", "diffrep_sac").name + "/seed0/step_200.ckpt"
     checkpoint = out / "checkpoints" / "Pendulum-v1" / checkpoint  # the same settings: the same folder name
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + KILL_WAIT_S
     while not checkpoint.exists() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
+    if not checkpoint.exists():
+        code, _ = process.poll(), process.kill()
+        pytest.fail(f"no checkpoint {checkpoint.name} within {KILL_WAIT_S} s (exit code {code}; None: still running)")
     os.kill(process.pid, signal.SIGKILL)  # mid-training, between the checkpoints at 200 and 300 (or later)
     process.wait()
     assert process.returncode == -signal.SIGKILL and checkpoint.parent.is_dir()
