@@ -56,7 +56,8 @@ def test_run_killed_by_sigkill_resumes_with_the_same_evaluations(tmp_path):
     while not checkpoint.exists() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
     if not checkpoint.exists():
-        code, _ = process.poll(), process.kill()
+        code = process.poll()
+        process.kill()
         pytest.fail(f"no checkpoint {checkpoint.name} within {KILL_WAIT_S} s (exit code {code}; None: still running)")
     os.kill(process.pid, signal.SIGKILL)  # mid-training, between the checkpoints at 200 and 300 (or later)
     process.wait()
