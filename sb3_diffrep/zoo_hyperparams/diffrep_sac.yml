@@ -127,7 +127,7 @@ Pusher-v5:
 # the last 3 observations (the authors' image code stacks 3 frames). DiffRepSAC sees the stacked observation and
 # diffuses the newest frame of the next one (stacked_frames is set from VecFrameStack). Otherwise the MuJoCo entry.
 # The same wrappers on any task:  env_wrapper: sb3_diffrep.common.wrappers.MaskVelocityWrapper  +  frame_stack: 3
-# critic_trains_psi stays False on these tasks (the MuJoCo entry's default), though the authors' POMDP code trains psi
+# critic_trains_psi stays False here (DiffRepSAC's default: *mujoco leaves it unset), though the authors' POMDP code trains psi
 # with the critic's gradient (True). The project's rule changes it only if True beats False at 200K on both masked tasks
 # (>= 3 seeds each). On HalfCheetah-MaskedVel-v5 True does not (docs/results/paper_budget.md): final return at 200K
 # 1829.6 +- 308.0 with True (3 seeds) against 2418.7 +- 785.5 with False (seeds 0-1 of 3: 3204, 1633); at 50K
