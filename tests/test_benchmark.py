@@ -281,6 +281,7 @@ def test_a_profiles_file_of_ones_own_runs_and_bad_files_are_named(tmp_path, caps
     assert PROFILES["standard"].labels["diffrep_sac_loop2024"].overrides == REFERENCE_LOOP_2024
     assert PROFILES["paper"].algo_overrides["diffrep_sac"] == {**REFERENCE_LOOP_2024, "critic_trains_psi": False}
     assert PROFILES["pomdp"].budget("ppo_lstm", "Ant-MaskedVel-v5") == 200_000
+    assert PROFILES["paper_budget"].headline == ("diffrep_sac_critic_psi",)  # a tuple, as read_at and algos
     path = tmp_path / "mine.yml"
     path.write_text(
         "tiny:\n  envs: {Pendulum-v1: 120}\n  seeds: 1\n  eval_freq: 60\n  eval_episodes: 1\n  window: 60\n  labels:\n"
@@ -300,6 +301,11 @@ def test_a_profiles_file_of_ones_own_runs_and_bad_files_are_named(tmp_path, caps
         (head + "  labels: {x: {algo: sac, drop_keys: ent_coef}}\n", "drop_keys must be a list, got 'ent_coef'"),
         (head + "  labels: {x: {algo: sac, overrides: }}\n", "overrides must be a mapping, got None"),
         (head + "  algos: sac\n", "algos must be a list"),
+        (
+            head + "  labels: {x: {algo: sac}}\n  headline: [y]\n",
+            r"headline names \['y'\], not labels of the profile \(\['x'\]\)",
+        ),
+        (head + "  headline: x\n", "headline must be a list"),
         ("p:\n  seeds: 1\n", "a profile is a mapping with envs"),
     ]:
         path.write_text(text)

@@ -134,12 +134,31 @@ def test_a_profile_reads_every_label_at_its_read_at_steps(tmp_path):
     assert windowed["diffrep_sac"] == ["300.0 ± 0.0 / 175.0 ± 0.0", f"450.0 ± {np.std(DIFFREP_HOPPER):.1f} / 375.0 ± 20.4"]
 
 
+def test_a_profiles_headline_labels_join_the_algorithms_own_labels(results):
+    envs = ["Hopper-v5", "Pendulum-v1"]
+
+    def headline_rows(markdown):
+        headline = markdown.split("<!-- headline -->\n")[1].split("<!-- /headline -->")[0]
+        return {tuple(line.strip("| ").split(" | ")[:2]): line.split(" | ")[3] for line in headline.splitlines()[2:]}
+
+    plain = report.write_overview(results, envs)
+    assert {name for name, _ in headline_rows(plain)} == {"diffrep_sac", "crossq"} and "`overview_variants.png`" in plain
+    markdown = report.write_overview(results, envs, headline=["diffrep_sac_frozen"])
+    rows = headline_rows(markdown)
+    assert {name for name, _ in rows} == {"diffrep_sac", "crossq", "diffrep_sac_frozen"}
+    at_budget = table(markdown, "Normalised score at SAC's budget (2000 / 3000 env steps):")
+    assert rows["diffrep_sac_frozen", "SAC's budget"] == at_budget["diffrep_sac_frozen"][2]  # its all-tasks cell
+    # every label is in overview.png and curves.png now: no *_variants figures (and none left from before)
+    assert "`overview_variants.png`" not in markdown and "`curves_variants.png`" not in markdown
+    assert not (results / "overview_variants.png").exists() and not (results / "curves_variants.png").exists()
+
+
 def test_summarize_writes_the_overview_or_warns_without_rliable(tmp_path, monkeypatch):
     write_run(tmp_path, "Pendulum-v1", "sac", 0, [1000, 2000], [-1000.0, -200.0], 100)
     calls = []
     monkeypatch.setattr(report, "write_overview", lambda *args: calls.append(args))
     summarize(tmp_path, ["Pendulum-v1"], ["sac"], window=1000)
-    assert calls == [(tmp_path, ["Pendulum-v1"], ["sac"], ())]
+    assert calls == [(tmp_path, ["Pendulum-v1"], ["sac"], (), ())]
     monkeypatch.undo()
     monkeypatch.setitem(sys.modules, "rliable", None)  # the real overview, without rliable
     with pytest.warns(UserWarning, match=r"overview.md and its figures not written.*sb3-diffrep\[results\]"):

@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> None:
         envs = [env for env in envs_on_record(out, [], list(profile.envs)) if not args.envs or env in args.envs]
         if not envs:
             parser.error(f"--summarize: no runs under {out / 'runs'}")
-        summarize(out, envs, first, window, args.reference, profile.read_at)
+        summarize(out, envs, first, window, args.reference, profile.read_at, profile.headline)
         print(f"wrote {out / 'summary.md'}, overview.md and the curves of {len(envs)} env(s) from the runs on disk")
         return
     if not (args.envs or profile.envs):
@@ -227,6 +227,6 @@ def main(argv: list[str] | None = None) -> None:
     envs = envs_on_record(out, [], list(profile.envs))
     if envs:
         labels_in_order = list(dict.fromkeys([*(profile.labels or {}), *labels]))
-        print(summarize(out, envs, labels_in_order, window, args.reference, profile.read_at))
+        print(summarize(out, envs, labels_in_order, window, args.reference, profile.read_at, profile.headline))
     if problems:
         raise SystemExit(f"{len(problems)} run(s) did not finish:\n" + "\n".join(problems))

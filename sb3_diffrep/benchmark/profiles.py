@@ -77,6 +77,9 @@ class Profile:
         (``--diffrep-kwargs``/``--baseline-kwargs`` go over them)
     :param read_at: Env steps at which the summary and the overview also read every label, besides the budgets (e.g.
         the paper's 50K and 100K of a 200K campaign); not part of any run's settings
+    :param headline: Labels of ``labels`` shown beside the algorithms' own labels in the overview's headline table,
+        ``overview.png`` and ``curves.png`` (e.g. the subject of a campaign that is a label with overrides; every label
+        is in the ``*_variants`` figures and the other tables anyway); not part of any run's settings
     """
 
     envs: dict[str, int]
@@ -89,6 +92,7 @@ class Profile:
     budgets: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
     algo_overrides: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     read_at: tuple[int, ...] = ()
+    headline: tuple[str, ...] = ()
 
     def budget(self, label: str, env_id: str) -> int | None:
         """:return: The env steps of ``label`` on ``env_id`` (an env of the profile), ``None`` if it does not run there"""
@@ -194,7 +198,8 @@ def load_profiles(path: Path = PROFILES_PATH) -> dict[str, Profile]:
         if not isinstance(definition, dict) or not isinstance(definition.get("envs"), dict):
             raise ValueError(f"{where}: a profile is a mapping with envs ({{env id: env steps}}), got {definition!r}")
         definition = dict(definition)
-        for key, kind in (("labels", dict), ("budgets", dict), ("algos", list), ("algo_overrides", dict), ("read_at", list)):
+        kinds = {"labels": dict, "budgets": dict, "algos": list, "algo_overrides": dict, "read_at": list, "headline": list}
+        for key, kind in kinds.items():
             _check_type(definition, key, kind, where)
         if not all(isinstance(step, int) and step > 0 for step in definition.get("read_at", [])):
             raise ValueError(
@@ -203,11 +208,14 @@ def load_profiles(path: Path = PROFILES_PATH) -> dict[str, Profile]:
         labels = definition.pop("labels", None)
         if labels is not None:
             labels = {label: _label(value, f"{where}, label {label!r}") for label, value in labels.items()}
+        unknown = [label for label in definition.get("headline", []) if label not in (labels or {})]
+        if unknown:
+            raise ValueError(f"{where}: headline names {unknown}, not labels of the profile ({list(labels or {})})")
         budgets = {
             label: budget if isinstance(budget, dict) else dict.fromkeys(definition["envs"], budget)
             for label, budget in definition.pop("budgets", {}).items()
         }
-        for key in ("algos", "read_at"):
+        for key in ("algos", "read_at", "headline"):
             if key in definition:
                 definition[key] = tuple(definition[key])
         try:

@@ -4,8 +4,9 @@
 # A profile: envs (Gymnasium id: env steps per run), seeds (0 .. K-1), eval_freq, eval_episodes, window (env steps of
 # the paper's last-window statistic), and either labels (run label: what it trains) or algos (one label per algorithm,
 # with the algo_overrides over its entry). budgets: run label: env steps on every env of the profile, or
-# {env id: env steps} for some envs only. read_at: env steps at which the summary also reads every label (not a run
-# setting: no run's digest depends on it).
+# {env id: env steps} for some envs only. read_at: env steps at which the summary also reads every label; headline:
+# labels the overview's headline table, overview.png and curves.png show beside the algorithms' own (neither is a run
+# setting: no run's digest depends on them).
 #
 # A label (sb3_diffrep.benchmark.profiles.Label): algo (its zoo YAML: our shipped one for the Diff-SR algorithms,
 # rl_zoo3's otherwise; and its class), entry (a named entry function instead of the YAML: sac_loop, ppo_lstm),
@@ -175,6 +176,7 @@ paper_budget:
   eval_episodes: 10
   window: 10000
   read_at: [50000, 100000]  # the 200K runs read at the budgets of the earlier campaigns and CrossQ's
+  headline: [diffrep_sac_critic_psi]  # item 1's subject (the authors' POMDP setting) beside the shipped entry
   labels:
     diffrep_sac_critic_psi:
       algo: diffrep_sac

@@ -1,9 +1,9 @@
 """
 The overview of a results folder, from the runs on disk alone (:func:`write_overview`, called by
-:func:`~sb3_diffrep.benchmark.summary.summarize`): ``overview.png`` (each algorithm's own label's normalised score
-per task at equal env steps, point and 95% interval, their IQM over tasks and seeds, env steps/s relative to SAC;
-``overview_variants.png``: every label), ``curves.png`` (the
-tasks' learning curves of the algorithms' own labels, budgets marked; ``curves_variants.png``: every label),
+:func:`~sb3_diffrep.benchmark.summary.summarize`): ``overview.png`` (the normalised score
+of each algorithm's own label and each label of the profile's ``headline``, per task at equal env steps, point and 95%
+interval, their IQM over tasks and seeds, env steps/s relative to SAC; ``overview_variants.png``: every label),
+``curves.png`` (the tasks' learning curves of the same labels, budgets marked; ``curves_variants.png``: every label),
 ``curves_wallclock.png`` (against wall-clock time, where a task's budgets differ or a CrossQ label is there) and
 ``overview.md`` (a headline table, the figure's numbers, final returns, each seed's, env steps/s relative to SAC, and
 the references). Statistics and
@@ -221,7 +221,10 @@ def _verdict(group: Group, name: str, refs: dict[str, Reference]) -> str:
 
 
 def headline_table(found: list[Group], names: Sequence[str], refs: dict[str, Reference]) -> list[str]:
-    """:return: One row per algorithm's own label (``names``, SAC's left out) and comparison: the overview in brief"""
+    """
+    :return: One row per label of ``names`` (the algorithms' own and the headline labels, SAC's left out) and
+        comparison: the overview in brief
+    """
     lines = [
         "| algorithm | env steps | tasks | all tasks: IQM [95% CI] | P(> SAC) | tasks ahead / level / behind SAC "
         "| env steps/s ÷ SAC's |",
@@ -246,7 +249,7 @@ def overview_markdown(
     """
     :return: ``overview.md`` (see the module docstring), naming the ``figures`` written beside it; its parts between
         ``<!-- headline -->`` / ``<!-- definitions -->`` and their closing comments are for pages to include alone
-        (the headline: :func:`headline_table` of the algorithms' own labels ``names``)
+        (the headline: :func:`headline_table` of the algorithms' own labels and the headline labels, ``names``)
     """
     lines = [
         "<!-- Written by python -m sb3_diffrep.benchmark --summarize from the runs under runs/: do not edit. -->",
@@ -413,7 +416,9 @@ def curves_figure(
     return figure
 
 
-def write_overview(out: Path, envs: Sequence[str], first: Sequence[str] = (), read_at: Sequence[int] = ()) -> str:
+def write_overview(
+    out: Path, envs: Sequence[str], first: Sequence[str] = (), read_at: Sequence[int] = (), headline: Sequence[str] = ()
+) -> str:
     """
     Write ``overview.md`` and the figures of a results folder (see the module docstring).
 
@@ -421,6 +426,8 @@ def write_overview(out: Path, envs: Sequence[str], first: Sequence[str] = (), re
     :param envs: Gymnasium ids, in the order of the figures and tables
     :param first: Labels to report first (:func:`~sb3_diffrep.benchmark.summary.finished_runs`)
     :param read_at: Env steps at which every label is also compared (:func:`groups`)
+    :param headline: Labels shown beside the algorithms' own labels in the headline table, ``overview.png`` and
+        ``curves.png`` (a profile's ``headline``: e.g. a label with overrides that is the campaign's subject)
     :return: The markdown
     :raises ImportError: Without rliable (the ``[results]`` extra)
     """
@@ -431,7 +438,7 @@ def write_overview(out: Path, envs: Sequence[str], first: Sequence[str] = (), re
     runs = {env: found for env, found in runs.items() if found}
     refs = {env: task_reference(found) for env, found in runs.items()}
     found, names = groups(runs, refs, read_at), list(dict.fromkeys(name for env in runs for name in runs[env]))
-    own = [name for name in names if name == family(name)] or names
+    own = [name for name in names if name == family(name) or name in headline] or names
     ends = {env: ref.budget for env, ref in refs.items() if not ref.note}
     draw = partial(curves_figure, runs, ends=ends, band=bands(runs))
     wallclock = any(len({budget_of(r) for r in found.values()}) > 1 for found in runs.values())
@@ -448,6 +455,8 @@ def write_overview(out: Path, envs: Sequence[str], first: Sequence[str] = (), re
         figure = make()
         write_atomically(out / file, partial(figure.savefig, format="png", bbox_inches="tight", dpi=110))
         plt.close(figure)
+    for file in figures.keys() - written.keys():  # a figure the runs no longer call for is not left beside the new ones
+        (out / file).unlink(missing_ok=True)
     markdown = overview_markdown(runs, refs, found, list(written), own)
     write_atomically(out / "overview.md", lambda handle: handle.write(markdown.encode()))
     return markdown

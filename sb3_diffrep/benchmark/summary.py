@@ -424,7 +424,13 @@ def price_of_partial_observability(out: Path, reference: Path, envs: Sequence[st
 
 
 def summarize(
-    out: Path, envs: list[str], algos: list[str], window: int, reference: Path | None = None, read_at: Sequence[int] = ()
+    out: Path,
+    envs: list[str],
+    algos: list[str],
+    window: int,
+    reference: Path | None = None,
+    read_at: Sequence[int] = (),
+    headline: Sequence[str] = (),
 ) -> str:
     """
     Write ``summary.md`` (see the module docstring), then the overview and every figure
@@ -436,6 +442,7 @@ def summarize(
     :param window: Env steps of the final window of the paper's statistic
     :param reference: Results folder of the fully observed tasks, for the price of partial observability
     :param read_at: Env steps at which every label is also read (a profile's ``read_at``), besides the labels' budgets
+    :param headline: Labels the overview shows beside the algorithms' own (a profile's ``headline``)
     :return: The markdown
     """
     lines = ["# Benchmark summary", ""]
@@ -448,7 +455,7 @@ def summarize(
     try:
         from sb3_diffrep.benchmark.report import write_overview
 
-        write_overview(out, envs, algos, read_at)
+        write_overview(out, envs, algos, read_at, headline)
     except ImportError as error:
         warnings.warn(f"overview.md and its figures not written: {error}")
     return markdown
