@@ -130,7 +130,7 @@ Pusher-v5:
 # critic_trains_psi stays False here (DiffRepSAC's default: *mujoco leaves it unset), though the authors' POMDP code trains psi
 # with the critic's gradient (True). The project's rule changes it only if True beats False at 200K on both masked tasks
 # (>= 3 seeds each). On HalfCheetah-MaskedVel-v5 True does not (docs/results/paper_budget.md): final return at 200K
-# 1829.6 +- 308.0 with True (3 seeds) against 2418.7 +- 785.5 with False (seeds 0-1 of 3: 3204, 1633); at 50K
+# 1829.6 +- 308.0 with True (3 seeds) against 2755.4 +- 798.8 with False (3 seeds: 3204, 1633, 3429); at 50K
 # 888.6 +- 313.4 against 1556.8 +- 550.8 (3 seeds each, the POMDP campaign). So False stays whatever
 # Walker2d-MaskedVel-v5 shows (True: 657.6 +- 55.4 at 200K).
 HalfCheetah-MaskedVel-v5:
